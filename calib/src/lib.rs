@@ -1,0 +1,1 @@
+//! # hpsg-calib — geometry between camera pixels and robot commands (work in progress)

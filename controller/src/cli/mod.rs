@@ -1,0 +1,52 @@
+//! Argument parsing and dispatch for the `hpsg` binary.
+
+mod camera;
+mod demo;
+mod frames;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Default iceoryx2 service of the cell's camera (see `hpsg_hal::transport`).
+pub const DEFAULT_SERVICE: &str = hpsg_hal::transport::DEFAULT_CAMERA_SERVICE;
+
+#[derive(Debug, Parser)]
+#[command(name = "hpsg", version, about = "HPSG grasping cell: camera transport, policy runtime, simulated and real cell")]
+pub struct Cli {
+    /// More log output (-v debug, -vv trace). RUST_LOG overrides.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Camera side of the frame transport.
+    #[command(subcommand)]
+    Camera(camera::CameraCmd),
+    /// Controller side of the frame transport.
+    #[command(subcommand)]
+    Frames(frames::FramesCmd),
+    /// Frame-transport demo: a synthetic camera process and a watcher, over iceoryx2.
+    Demo(demo::DemoArgs),
+}
+
+pub fn init_tracing(verbose: u8) {
+    use tracing_subscriber::EnvFilter;
+    let default = match verbose {
+        0 => "info",
+        1 => "debug",
+        _ => "trace",
+    };
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Camera(cmd) => camera::run(cmd),
+        Command::Frames(cmd) => frames::run(cmd),
+        Command::Demo(args) => demo::run(args),
+    }
+}

@@ -1,0 +1,28 @@
+//! `hpsg` — the HPSG cell's command-line entry point.
+//!
+//! One binary for integrators, test engineers and performance engineers. Subcommands:
+//! * `hpsg camera replay --dir DIR` — act as a camera: publish PNG RGB-D pairs over iceoryx2;
+//! * `hpsg camera synth --out DIR` — write a synthetic RGB-D sequence (table + blocks) to replay;
+//! * `hpsg frames watch` — subscribe, validate, print per-frame latency and drops, summarise.
+//!
+//! Library crates return typed errors; this binary adds context with `anyhow` and prints
+//! one clear line per failure. Logs go to stderr through `tracing` (`RUST_LOG` to filter);
+//! machine-readable results go to stdout.
+
+mod cli;
+
+use clap::Parser;
+
+fn main() -> std::process::ExitCode {
+    let args = cli::Cli::parse();
+    cli::init_tracing(args.verbose);
+    match cli::run(args) {
+        Ok(code) => code,
+        Err(err) => {
+            // `{:#}` prints the whole context chain on one line: "what failed: why".
+            tracing::error!("{err:#}");
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}

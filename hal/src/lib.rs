@@ -1,0 +1,28 @@
+//! # hpsg-hal — the hardware abstraction layer of the HPSG cell
+//!
+//! What this crate owns:
+//! * the **RGB-D frame contract** ([`frame`]) and its **iceoryx2 transport**
+//!   ([`transport`]): how a camera process hands frames to the controller through shared
+//!   memory, and how bad frames are rejected and counted;
+//! * reading and writing frames as PNG files ([`frame_png`]) for replay and inspection.
+//!
+//! Later issues add the device traits (`Arm`, `Gripper`), UR5e kinematics and the real
+//! drivers (RTDE/URScript, Robotiq Modbus RTU) here.
+//!
+//! What it must not do: depend on calibration, models, the simulator or the controller.
+//! Everything else in the workspace depends on this crate, never the other way round.
+//! No panics on bad input: every external input is parsed into a typed value or a typed
+//! error.
+
+pub mod frame;
+pub mod frame_png;
+pub mod transport;
+
+/// The most used items, for `use hpsg_hal::prelude::*`.
+pub mod prelude {
+    pub use crate::frame::{
+        FrameError, FrameErrorKind, FrameHeader, FrameLimits, FrameStats, FrameValidator, FrameView, RgbdFrame,
+        monotonic_now_ns,
+    };
+    pub use crate::transport::{FramePublisher, FrameSubscriber, TransportError};
+}

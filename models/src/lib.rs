@@ -1,0 +1,1 @@
+//! # hpsg-models — ONNX policy runtime (work in progress)

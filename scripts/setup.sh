@@ -1,0 +1,123 @@
+#!/usr/bin/env bash
+# Idempotent set-up of everything the build, the binaries and the tests need that is not
+# a Rust crate. Everything comes from the package registries (Debian, PyPI) and lands in
+# the git-ignored folder .deps/ next to this repository's Cargo.toml. Re-running it is
+# cheap: each step checks for its result first.
+#
+#   .deps/mujoco/lib/libmujoco.so(.3.17.0)   MuJoCo C library for mujoco-rs 7.0.0
+#   .deps/mujoco/include/                    its headers
+#   .deps/onnxruntime/libonnxruntime.so      ONNX Runtime for `ort` (load-dynamic)
+#   .deps/assets/robosuite/                  UR5e + Robotiq 2F-85 MJCF assets (MIT)
+#   .deps/venv/                              Python peers used by the tests
+#                                            (iceoryx2, onnxruntime, numpy, pymodbus)
+#
+# .cargo/config.toml points MUJOCO_DYNAMIC_LINK_DIR and ORT_DYLIB_PATH at these paths,
+# so nobody has to export anything by hand.
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+DEPS="$ROOT/.deps"
+WHEELS="$DEPS/wheels"
+MUJOCO_VERSION=3.17.0
+ORT_VERSION=1.32.0
+ROBOSUITE_VERSION=1.5.2
+ICEORYX2_PY_VERSION=0.10.0
+mkdir -p "$DEPS" "$WHEELS"
+
+log() { printf '[setup] %s\n' "$*" >&2; }
+
+# pip download of one wheel/sdist into .deps/wheels (pip's own cache makes repeats fast).
+fetch() { # name==version
+  local spec="$1" name="${1%%==*}" ver="${1##*==}"
+  if ! ls "$WHEELS"/"${name//-/_}"-"$ver"* "$WHEELS"/"$name"-"$ver"* >/dev/null 2>&1; then
+    log "downloading $spec from PyPI"
+    python3 -m pip download --quiet --no-deps --dest "$WHEELS" "$spec"
+  fi
+  ls "$WHEELS"/"${name//-/_}"-"$ver"* "$WHEELS"/"$name"-"$ver"* 2>/dev/null | head -n1
+}
+
+# --- headless GL (EGL + Mesa llvmpipe) for MuJoCo's offscreen renderer -----------------
+need_pkgs=()
+for p in libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libgles2; do
+  dpkg -s "$p" >/dev/null 2>&1 || need_pkgs+=("$p")
+done
+if [ ${#need_pkgs[@]} -gt 0 ]; then
+  log "installing Debian packages: ${need_pkgs[*]}"
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need_pkgs[@]}"
+fi
+
+# --- MuJoCo C library + headers from the PyPI wheel ------------------------------------
+if [ ! -f "$DEPS/mujoco/lib/libmujoco.so.$MUJOCO_VERSION" ] || [ ! -f "$DEPS/mujoco/include/mujoco/mujoco.h" ]; then
+  whl="$(fetch "mujoco==$MUJOCO_VERSION")"
+  log "unpacking MuJoCo $MUJOCO_VERSION from $(basename "$whl")"
+  tmp="$(mktemp -d)"
+  python3 - "$whl" "$tmp" <<'PY'
+import sys, zipfile
+whl, out = sys.argv[1], sys.argv[2]
+with zipfile.ZipFile(whl) as z:
+    for n in z.namelist():
+        if n.startswith("mujoco/include/") or n.startswith("mujoco/libmujoco.so"):
+            z.extract(n, out)
+PY
+  rm -rf "$DEPS/mujoco"; mkdir -p "$DEPS/mujoco/lib"
+  mv "$tmp/mujoco/include" "$DEPS/mujoco/include"
+  mv "$tmp"/mujoco/libmujoco.so* "$DEPS/mujoco/lib/"
+  rm -rf "$tmp"
+fi
+ln -sf "libmujoco.so.$MUJOCO_VERSION" "$DEPS/mujoco/lib/libmujoco.so"
+
+# --- ONNX Runtime shared library from the PyPI wheel -----------------------------------
+if [ ! -f "$DEPS/onnxruntime/libonnxruntime.so.$ORT_VERSION" ]; then
+  whl="$(fetch "onnxruntime==$ORT_VERSION")"
+  log "unpacking ONNX Runtime $ORT_VERSION from $(basename "$whl")"
+  mkdir -p "$DEPS/onnxruntime"
+  python3 - "$whl" "$DEPS/onnxruntime" "$ORT_VERSION" <<'PY'
+import sys, zipfile, shutil, os
+whl, out, ver = sys.argv[1:4]
+with zipfile.ZipFile(whl) as z:
+    src = f"onnxruntime/capi/libonnxruntime.so.{ver}"
+    with z.open(src) as f, open(os.path.join(out, f"libonnxruntime.so.{ver}"), "wb") as g:
+        shutil.copyfileobj(f, g)
+PY
+fi
+ln -sf "libonnxruntime.so.$ORT_VERSION" "$DEPS/onnxruntime/libonnxruntime.so"
+
+# --- robosuite assets (UR5e + Robotiq 2F-85 MJCF and meshes, MIT) -----------------------
+if [ ! -f "$DEPS/assets/robosuite/robots/ur5e/robot.xml" ]; then
+  whl="$(fetch "robosuite==$ROBOSUITE_VERSION")"
+  log "unpacking robosuite $ROBOSUITE_VERSION assets"
+  rm -rf "$DEPS/assets/robosuite"; mkdir -p "$DEPS/assets/robosuite"
+  python3 - "$whl" "$DEPS/assets/robosuite" <<'PY'
+import sys, zipfile, os
+whl, out = sys.argv[1], sys.argv[2]
+prefix = "robosuite/models/assets/"
+keep = ("robots/ur5e/", "grippers/robotiq_gripper_85.xml", "grippers/meshes/robotiq_85_gripper/")
+with zipfile.ZipFile(whl) as z:
+    for n in z.namelist():
+        if n.startswith(prefix) and not n.endswith("/"):
+            rel = n[len(prefix):]
+            if rel.startswith(keep):
+                dst = os.path.join(out, rel)
+                os.makedirs(os.path.dirname(dst), exist_ok=True)
+                with z.open(n) as f, open(dst, "wb") as g:
+                    g.write(f.read())
+PY
+fi
+
+# --- Python peers for the tests (independent implementations to check against) ---------
+if [ "${HPSG_SETUP_PYTHON:-1}" = 1 ]; then
+  if [ ! -x "$DEPS/venv/bin/python" ]; then
+    log "creating Python venv for test peers"
+    python3 -m venv "$DEPS/venv"
+  fi
+  stamp="$DEPS/venv/.hpsg-peers-v1"
+  if [ ! -f "$stamp" ]; then
+    log "installing Python test peers"
+    "$DEPS/venv/bin/python" -m pip install --quiet \
+      "iceoryx2==$ICEORYX2_PY_VERSION" "onnxruntime==$ORT_VERSION" "numpy<3" "pymodbus==3.8.6" "pyserial==3.5"
+    touch "$stamp"
+  fi
+fi
+log "ok: native libraries and assets are in $DEPS"

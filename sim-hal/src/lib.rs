@@ -1,0 +1,1 @@
+//! # hpsg-sim — the MuJoCo twin of the cell (work in progress)
