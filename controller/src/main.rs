@@ -14,13 +14,17 @@ mod cli;
 use clap::Parser;
 
 fn main() -> std::process::ExitCode {
+    // `hpsg … | head` should end quietly like any Unix tool, not panic on a closed pipe.
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let args = cli::Cli::parse();
     cli::init_tracing(args.verbose);
     match cli::run(args) {
         Ok(code) => code,
         Err(err) => {
             // `{:#}` prints the whole context chain on one line: "what failed: why".
-            tracing::error!("{err:#}");
             eprintln!("error: {err:#}");
             std::process::ExitCode::from(2)
         }

@@ -213,7 +213,9 @@ pub fn payload_checksum(color: &[u8], depth: &[u16]) -> u32 {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FrameError {
     /// Not an HPSG frame or another contract version.
-    #[error("frame contract mismatch: magic {magic:#010x}, version {version} (expected {FRAME_MAGIC:#010x}, version {FRAME_CONTRACT_VERSION})")]
+    #[error(
+        "frame contract mismatch: magic {magic:#010x}, version {version} (expected {FRAME_MAGIC:#010x}, version {FRAME_CONTRACT_VERSION})"
+    )]
     WrongVersion { magic: u32, version: u32 },
     /// Width/height zero or beyond the message capacity.
     #[error("frame size {width}x{height} is invalid (must be 1..={MAX_WIDTH} x 1..={MAX_HEIGHT})")]
@@ -341,7 +343,13 @@ pub struct FrameLimits {
 
 impl Default for FrameLimits {
     fn default() -> Self {
-        Self { max_age_ms: 200.0, max_future_ms: 5.0, min_valid_depth_fraction: 0.01, verify_checksum: true, camera_id: None }
+        Self {
+            max_age_ms: 200.0,
+            max_future_ms: 5.0,
+            min_valid_depth_fraction: 0.01,
+            verify_checksum: true,
+            camera_id: None,
+        }
     }
 }
 
@@ -394,7 +402,7 @@ impl FrameView<'_> {
     /// Depth in metres at (row, col); `None` where the camera had no measurement.
     pub fn depth_m(&self, row: usize, col: usize) -> Option<f32> {
         let d = self.depth[row * self.width() + col];
-        (d != 0).then(|| d as f32 * self.header.depth_scale_m)
+        (d != 0).then_some(d as f32 * self.header.depth_scale_m)
     }
 }
 

@@ -22,7 +22,9 @@ pub enum FramePngError {
     Format { path: PathBuf, expected: &'static str, found: String },
     #[error("{path}: {width}x{height} exceeds the frame capacity {MAX_WIDTH}x{MAX_HEIGHT}")]
     TooLarge { path: PathBuf, width: u32, height: u32 },
-    #[error("colour {color_w}x{color_h} and depth {depth_w}x{depth_h} differ: the contract needs registered images of one size")]
+    #[error(
+        "colour {color_w}x{color_h} and depth {depth_w}x{depth_h} differ: the contract needs registered images of one size"
+    )]
     SizeMismatch { color_w: u32, color_h: u32, depth_w: u32, depth_h: u32 },
     #[error("{dir}: no NAME.color.png + NAME.depth.png pairs found")]
     EmptyDir { dir: PathBuf },
@@ -128,7 +130,13 @@ pub fn list_pairs(dir: &Path) -> Result<Vec<String>, FramePngError> {
     Ok(names)
 }
 
-fn encoder(path: &Path, w: u32, h: u32, ct: png::ColorType, bd: png::BitDepth) -> Result<png::Writer<BufWriter<File>>, FramePngError> {
+fn encoder(
+    path: &Path,
+    w: u32,
+    h: u32,
+    ct: png::ColorType,
+    bd: png::BitDepth,
+) -> Result<png::Writer<BufWriter<File>>, FramePngError> {
     let file = File::create(path).map_err(|source| FramePngError::Io { path: path.into(), source })?;
     let mut enc = png::Encoder::new(BufWriter::new(file), w, h);
     enc.set_color(ct);

@@ -14,8 +14,12 @@
 //! No panics on bad input: every external input is parsed into a typed value or a typed
 //! error.
 
+pub mod devices;
 pub mod frame;
 pub mod frame_png;
+pub mod geometry;
+pub mod kinematics;
+pub mod link;
 pub mod transport;
 
 /// The most used items, for `use hpsg_hal::prelude::*`.

@@ -74,7 +74,12 @@ pub struct ServiceSettings {
 
 impl Default for ServiceSettings {
     fn default() -> Self {
-        Self { subscriber_max_buffer_size: 2, subscriber_max_borrowed_samples: 2, max_publishers: 2, max_subscribers: 3 }
+        Self {
+            subscriber_max_buffer_size: 2,
+            subscriber_max_borrowed_samples: 2,
+            max_publishers: 2,
+            max_subscribers: 3,
+        }
     }
 }
 
@@ -325,7 +330,8 @@ impl FrameSubscriber {
             what,
             detail: e.to_string(),
         };
-        let subscriber = endpoints.frames.subscriber_builder().create().map_err(|e| setup("subscriber creation", &e))?;
+        let subscriber =
+            endpoints.frames.subscriber_builder().create().map_err(|e| setup("subscriber creation", &e))?;
         let listener = endpoints.events.listener_builder().create().map_err(|e| setup("listener creation", &e))?;
         let waitset = WaitSetBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)

@@ -1,8 +1,10 @@
 //! Argument parsing and dispatch for the `hpsg` binary.
 
+mod calib;
 mod camera;
 mod demo;
 mod frames;
+mod kin;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -11,7 +13,11 @@ use std::process::ExitCode;
 pub const DEFAULT_SERVICE: &str = hpsg_hal::transport::DEFAULT_CAMERA_SERVICE;
 
 #[derive(Debug, Parser)]
-#[command(name = "hpsg", version, about = "HPSG grasping cell: camera transport, policy runtime, simulated and real cell")]
+#[command(
+    name = "hpsg",
+    version,
+    about = "HPSG grasping cell: camera transport, policy runtime, simulated and real cell"
+)]
 pub struct Cli {
     /// More log output (-v debug, -vv trace). RUST_LOG overrides.
     #[arg(short, long, global = true, action = clap::ArgAction::Count)]
@@ -28,6 +34,12 @@ pub enum Command {
     /// Controller side of the frame transport.
     #[command(subcommand)]
     Frames(frames::FramesCmd),
+    /// UR5e kinematics (FK / all IK solutions) as JSON.
+    #[command(subcommand)]
+    Kin(kin::KinCmd),
+    /// Calibration files: check, solve the camera pose.
+    #[command(subcommand)]
+    Calib(calib::CalibCmd),
     /// Frame-transport demo: a synthetic camera process and a watcher, over iceoryx2.
     Demo(demo::DemoArgs),
 }
@@ -48,5 +60,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Camera(cmd) => camera::run(cmd),
         Command::Frames(cmd) => frames::run(cmd),
         Command::Demo(args) => demo::run(args),
+        Command::Kin(cmd) => kin::run(cmd),
+        Command::Calib(cmd) => calib::run(cmd),
     }
 }

@@ -1,0 +1,45 @@
+//! Heightmap projection of a 640x480 registered RGB-D frame (DESIGN §3, step 3), and the
+//! one-off cost of building the per-pixel ray table at load.
+//!
+//! `cargo bench -p hpsg-calib --bench heightmap`
+
+use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use hpsg_calib::prelude::*;
+use hpsg_calib::synthetic::{Scene, SceneBox, render};
+
+fn sim_cell() -> Calibration {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/cells/sim.toml");
+    match Calibration::from_file(path) {
+        Ok(c) => c,
+        Err(e) => panic!("{path}: {e}"),
+    }
+}
+
+/// Ten blocks on the table, like the paper's 10-block scenes.
+fn scene() -> Scene {
+    let boxes = (0..10)
+        .map(|i| {
+            let x = 0.32 + 0.04 * i as f64;
+            let y = -0.18 + 0.035 * i as f64;
+            SceneBox { min: [x, y, 0.0], max: [x + 0.03, y + 0.03, 0.03], color: [200, (20 * i) as u8, 40] }
+        })
+        .collect();
+    Scene { table_z: 0.0, table_color: [90, 90, 90], boxes }
+}
+
+fn bench(c: &mut Criterion) {
+    let cal = sim_cell();
+    let projector = HeightmapProjector::new(&cal).expect("ray table");
+    let frame = render(cal.camera(), &scene(), 0.001);
+    let view = frame.view();
+    let mut heightmap = projector.new_heightmap();
+    c.bench_function("heightmap/project_640x480", |b| {
+        b.iter(|| projector.project(black_box(&view), &mut heightmap).expect("projection"))
+    });
+    c.bench_function("heightmap/build_ray_table_640x480", |b| {
+        b.iter(|| HeightmapProjector::new(black_box(&cal)).expect("ray table"))
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
