@@ -77,33 +77,51 @@ fn bad_frames_are_rejected_and_counted_by_kind() {
     type Fault = Box<dyn Fn(&mut RgbdFrame)>;
     let faults: Vec<(u64, Fault)> = vec![
         (1, Box::new(good)),
-        (2, Box::new(move |f| {
-            good(f);
-            f.header.version = 99;
-        })),
-        (3, Box::new(move |f| {
-            good(f);
-            f.header.magic = FRAME_MAGIC ^ 1;
-        })),
-        (4, Box::new(move |f| {
-            good(f);
-            f.header.width = 5000;
-        })),
+        (
+            2,
+            Box::new(move |f| {
+                good(f);
+                f.header.version = 99;
+            }),
+        ),
+        (
+            3,
+            Box::new(move |f| {
+                good(f);
+                f.header.magic = FRAME_MAGIC ^ 1;
+            }),
+        ),
+        (
+            4,
+            Box::new(move |f| {
+                good(f);
+                f.header.width = 5000;
+            }),
+        ),
         (0, Box::new(good)),
         (1, Box::new(good)), // repeats the accepted sequence number
-        (5, Box::new(move |f| {
-            good(f);
-            f.header.capture_time_ns -= 2_000_000_000;
-        })),
-        (6, Box::new(move |f| {
-            good(f);
-            f.depth_used_mut().fill(0);
-            f.seal_checksum();
-        })),
-        (7, Box::new(move |f| {
-            good(f);
-            f.color[3] ^= 0x40; // corrupted after sealing
-        })),
+        (
+            5,
+            Box::new(move |f| {
+                good(f);
+                f.header.capture_time_ns -= 2_000_000_000;
+            }),
+        ),
+        (
+            6,
+            Box::new(move |f| {
+                good(f);
+                f.depth_used_mut().fill(0);
+                f.seal_checksum();
+            }),
+        ),
+        (
+            7,
+            Box::new(move |f| {
+                good(f);
+                f.color[3] ^= 0x40; // corrupted after sealing
+            }),
+        ),
         (8, Box::new(good)),
         (9, Box::new(good)),
     ];
@@ -174,7 +192,10 @@ fn publisher_death_is_reported_after_the_timeout() {
     let service = unique_service("pub-death");
     let dir = synth_dir(4);
     let mut replay = ChildGuard::spawn(
-        hpsg().args(["camera", "replay", "--loop", "--rate", "30"]).args(["--service", &service, "--dir"]).arg(dir.path()),
+        hpsg()
+            .args(["camera", "replay", "--loop", "--rate", "30"])
+            .args(["--service", &service, "--dir"])
+            .arg(dir.path()),
     );
     // Subscribe in this process and wait for frames, then kill the camera.
     let mut sub = FrameSubscriber::open(&service, &SubscriberOptions::default()).unwrap();
@@ -206,7 +227,8 @@ fn publisher_death_is_reported_after_the_timeout() {
 fn watch_exits_with_code_3_when_the_camera_dies() {
     let service = unique_service("watch-death");
     let dir = synth_dir(4);
-    let watch = ChildGuard::spawn(hpsg().args(["frames", "watch", "--quiet", "--timeout-ms", "1000", "--service", &service]));
+    let watch =
+        ChildGuard::spawn(hpsg().args(["frames", "watch", "--quiet", "--timeout-ms", "1000", "--service", &service]));
     let mut replay = ChildGuard::spawn(
         hpsg()
             .args(["camera", "replay", "--loop", "--rate", "30", "--wait-for-subscriber", "30"])
