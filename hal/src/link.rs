@@ -246,7 +246,9 @@ pub enum LinkError {
     Refused(Box<WireError>),
 }
 
-/// The controller's end: implements [`Arm`] and [`Gripper`] by forwarding to the device.
+/// The controller's end of one connection. [`RemoteDevices::split`] turns it into an
+/// [`Arm`], a [`Gripper`] and a phase observer that share the connection (the grasp
+/// primitive needs the arm and the gripper as two separate `&mut`).
 pub struct RemoteDevices {
     reader: BufReader<TcpStream>,
     writer: TcpStream,
@@ -348,6 +350,87 @@ impl RemoteDevices {
         match self.arm_call(request)? {
             Reply::Move(m) => m.to_report().map_err(ArmError::Communication),
             other => Err(ArmError::Communication(format!("expected a move report, got {other:?}"))),
+        }
+    }
+}
+
+/// Shared handle to one device connection.
+pub type SharedLink = std::sync::Arc<std::sync::Mutex<RemoteDevices>>;
+
+impl RemoteDevices {
+    /// Split into an arm, a gripper and a primitive observer sharing this connection.
+    pub fn split(self) -> (RemoteArm, RemoteGripper, SharedLink) {
+        let flange_from_tcp = self.flange_from_tcp;
+        let link = std::sync::Arc::new(std::sync::Mutex::new(self));
+        (
+            RemoteArm { link: std::sync::Arc::clone(&link), flange_from_tcp },
+            RemoteGripper { link: std::sync::Arc::clone(&link) },
+            link,
+        )
+    }
+}
+
+fn lock(link: &SharedLink) -> std::sync::MutexGuard<'_, RemoteDevices> {
+    // A panic while holding the lock leaves the connection mid-request; the next request
+    // then fails with a protocol error, which is the right outcome, so poisoning is ignored.
+    link.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The remote arm (see [`RemoteDevices::split`]).
+pub struct RemoteArm {
+    link: SharedLink,
+    flange_from_tcp: Pose,
+}
+
+/// The remote gripper (see [`RemoteDevices::split`]).
+pub struct RemoteGripper {
+    link: SharedLink,
+}
+
+impl Arm for RemoteArm {
+    fn state(&mut self) -> Result<ArmState, ArmError> {
+        lock(&self.link).state()
+    }
+    fn flange_from_tcp(&self) -> Pose {
+        self.flange_from_tcp
+    }
+    fn clock_s(&mut self) -> f64 {
+        lock(&self.link).clock_s()
+    }
+    fn move_joints(&mut self, target: &Joints, options: &MoveOptions) -> Result<MoveReport, ArmError> {
+        lock(&self.link).move_joints(target, options)
+    }
+    fn move_tcp(&mut self, base_from_tcp: &Pose, path: PathKind, options: &MoveOptions) -> Result<MoveReport, ArmError> {
+        lock(&self.link).move_tcp(base_from_tcp, path, options)
+    }
+    fn protective_stop(&mut self) -> Result<Option<ProtectiveStop>, ArmError> {
+        lock(&self.link).protective_stop()
+    }
+    fn clear_protective_stop(&mut self) -> Result<(), ArmError> {
+        lock(&self.link).clear_protective_stop()
+    }
+}
+
+impl Gripper for RemoteGripper {
+    fn activate(&mut self) -> Result<GripperStatus, GripperError> {
+        lock(&self.link).activate()
+    }
+    fn status(&mut self) -> Result<GripperStatus, GripperError> {
+        lock(&self.link).status()
+    }
+    fn move_to(&mut self, command: &GripperCommand) -> Result<GripperStatus, GripperError> {
+        lock(&self.link).move_to(command)
+    }
+}
+
+/// Forwards primitive phases to the device (ground-truth recording in the twin). A lost
+/// phase message is logged, not fatal: it only affects the twin's bookkeeping.
+pub struct RemotePhaseObserver(pub SharedLink);
+
+impl crate::devices::GraspObserver for RemotePhaseObserver {
+    fn phase_started(&mut self, phase: GraspPhase) {
+        if let Err(e) = lock(&self.0).phase(phase) {
+            tracing::warn!(%phase, "could not forward the grasp phase to the device: {e}");
         }
     }
 }

@@ -5,6 +5,7 @@ mod camera;
 mod demo;
 mod frames;
 mod kin;
+mod model;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -40,6 +41,9 @@ pub enum Command {
     /// Calibration files: check, solve the camera pose.
     #[command(subcommand)]
     Calib(calib::CalibCmd),
+    /// Policy models: inspect the contract, run on a frame, benchmark.
+    #[command(subcommand)]
+    Model(model::ModelCmd),
     /// Frame-transport demo: a synthetic camera process and a watcher, over iceoryx2.
     Demo(demo::DemoArgs),
 }
@@ -62,5 +66,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Demo(args) => demo::run(args),
         Command::Kin(cmd) => kin::run(cmd),
         Command::Calib(cmd) => calib::run(cmd),
+        Command::Model(cmd) => model::run(cmd),
     }
 }
