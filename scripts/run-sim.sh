@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# The main job of README.md: set-up (idempotent), build the release binary, run the cell.
-# Until the simulated cell lands this is the frame-transport demo: a synthetic camera
-# publishes RGB-D frames over iceoryx2 and `hpsg frames watch` receives and validates them.
+# The main job of README.md: set-up (idempotent), build the release binary, run the
+# simulated cell — the MuJoCo twin in its own process, frames over iceoryx2, the shipped
+# policy in ONNX Runtime — for one episode of blocks10, then print the summary and the
+# report's path. Extra arguments go to `hpsg sim` (e.g. --episodes 5 --seed 7).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 ./scripts/setup.sh
 cargo build --release --locked -p hpsg-controller
-exec ./target/release/hpsg demo "$@"
+exec ./target/release/hpsg sim "$@"

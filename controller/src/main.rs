@@ -9,7 +9,15 @@
 //! one clear line per failure. Logs go to stderr through `tracing` (`RUST_LOG` to filter);
 //! machine-readable results go to stdout.
 
+mod cell;
 mod cli;
+mod config;
+mod motion;
+mod perception;
+mod report;
+mod run;
+mod sim_serve;
+mod telemetry;
 
 use clap::Parser;
 

@@ -81,6 +81,15 @@ impl MotionLimits {
         tcp_angular_speed_rad_s: PI,
     };
 
+    /// Lifting a grasped object: quicker than the descent, gentle enough to keep it.
+    pub const LIFT: MotionLimits = MotionLimits {
+        joint_speed_rad_s: 1.0,
+        joint_accel_rad_s2: 3.0,
+        tcp_speed_m_s: 0.3,
+        tcp_accel_m_s2: 1.0,
+        tcp_angular_speed_rad_s: 1.0,
+    };
+
     /// Moves through free space (approach, carry, return): brisk but far below the maxima.
     pub const TRANSIT: MotionLimits = MotionLimits {
         joint_speed_rad_s: 1.5,
@@ -90,7 +99,7 @@ impl MotionLimits {
         tcp_angular_speed_rad_s: 1.5,
     };
 
-    /// Guarded moves near objects (descent, lift): slow enough that a contact guard stops
+    /// Guarded moves near objects (the descent): slow enough that a contact guard stops
     /// the tool within a few millimetres.
     pub const FINE: MotionLimits = MotionLimits {
         joint_speed_rad_s: 0.8,
@@ -620,8 +629,10 @@ pub struct GraspPrimitiveConfig {
     pub lift_z_m: f64,
     /// Limits of the free-space moves (approach, carry, return).
     pub transit: MotionLimits,
-    /// Limits of the descent and of the lift.
+    /// Limits of the guarded descent.
     pub fine: MotionLimits,
+    /// Limits of the lift (linear, with the object in the fingers).
+    pub lift: MotionLimits,
     /// Contact guard of the descent (N); `None` descends blindly to z.
     pub descent_stop_force_n: Option<f64>,
     /// Closing speed and force fractions (see [`GripperCommand`]).
@@ -637,6 +648,7 @@ impl GraspPrimitiveConfig {
     pub fn validate(&self) -> Result<(), GraspError> {
         self.transit.validate().map_err(GraspError::InvalidConfig)?;
         self.fine.validate().map_err(GraspError::InvalidConfig)?;
+        self.lift.validate().map_err(GraspError::InvalidConfig)?;
         if self.home.iter().any(|v| !v.is_finite()) {
             return Err(GraspError::InvalidConfig(ArmError::NotFinite { what: "home joints" }));
         }
@@ -895,7 +907,7 @@ struct Failed;
 impl<A: Arm + ?Sized, G: Gripper + ?Sized> PrimitiveRun<'_, A, G> {
     fn execute(&mut self, c: &GraspCommand, cfg: &GraspPrimitiveConfig) {
         let transit = MoveOptions::new(cfg.transit);
-        let fine = MoveOptions::new(cfg.fine);
+        let lift_options = MoveOptions::new(cfg.lift);
         if self.gripper_step(GraspPhase::Prepare, |g| g.open(cfg.open_speed, cfg.open_force)).is_err() {
             return;
         }
@@ -920,7 +932,7 @@ impl<A: Arm + ?Sized, G: Gripper + ?Sized> PrimitiveRun<'_, A, G> {
             Err(Failed) => return self.go_home(cfg),
         }
         let lift = c.above((cfg.lift_z_m - c.z).max(cfg.pre_grasp_height_m));
-        if self.arm_step(GraspPhase::Lift, |a| a.move_tcp(&lift, PathKind::Linear, &fine)).is_err() {
+        if self.arm_step(GraspPhase::Lift, |a| a.move_tcp(&lift, PathKind::Linear, &lift_options)).is_err() {
             return;
         }
         match self.gripper_step(GraspPhase::Check, |g| g.status()) {
@@ -993,6 +1005,220 @@ impl<A: Arm + ?Sized, G: Gripper + ?Sized> PrimitiveRun<'_, A, G> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Devices that succeed instantly and log what they were asked to do.
+    struct MockArm {
+        clock: f64,
+        log: Vec<String>,
+        fail_on_descent: bool,
+        stop: Option<ProtectiveStop>,
+    }
+    struct MockGripper {
+        object_present: bool,
+        lost_after_lift: bool,
+        closed: bool,
+        activation: ActivationStatus,
+    }
+    struct Phases(Vec<GraspPhase>, bool);
+    impl GraspObserver for Phases {
+        fn phase_started(&mut self, phase: GraspPhase) {
+            self.0.push(phase);
+        }
+        fn finished(&mut self) {
+            self.1 = true;
+        }
+    }
+
+    fn report(p: &Pose) -> MoveReport {
+        MoveReport {
+            end: MoveEnd::Reached,
+            duration_s: 1.0,
+            joints: [0.0; 6],
+            base_from_tcp: *p,
+            max_external_force_n: 0.0,
+        }
+    }
+
+    impl Arm for MockArm {
+        fn state(&mut self) -> Result<ArmState, ArmError> {
+            Err(ArmError::Communication("unused".into()))
+        }
+        fn flange_from_tcp(&self) -> Pose {
+            Pose::identity()
+        }
+        fn clock_s(&mut self) -> f64 {
+            self.clock
+        }
+        fn move_joints(&mut self, _: &Joints, o: &MoveOptions) -> Result<MoveReport, ArmError> {
+            o.validate()?;
+            self.clock += 1.0;
+            self.log.push("joints".into());
+            Ok(report(&Pose::identity()))
+        }
+        fn move_tcp(&mut self, p: &Pose, path: PathKind, o: &MoveOptions) -> Result<MoveReport, ArmError> {
+            o.validate()?;
+            self.clock += 1.0;
+            self.log.push(format!("{path:?} z={:.2} guard={}", p.translation.z, o.stop_on_contact_n.is_some()));
+            if self.fail_on_descent && o.stop_on_contact_n.is_some() {
+                let stop = ProtectiveStop {
+                    cause: ProtectiveStopCause::Collision { force_n: 200.0 },
+                    joints: [0.0; 6],
+                    time_s: self.clock,
+                };
+                self.stop = Some(stop);
+                return Err(ArmError::ProtectiveStop(stop));
+            }
+            Ok(report(p))
+        }
+        fn protective_stop(&mut self) -> Result<Option<ProtectiveStop>, ArmError> {
+            Ok(self.stop)
+        }
+        fn clear_protective_stop(&mut self) -> Result<(), ArmError> {
+            self.stop = None;
+            Ok(())
+        }
+    }
+
+    impl Gripper for MockGripper {
+        fn activate(&mut self) -> Result<GripperStatus, GripperError> {
+            self.activation = ActivationStatus::Activated;
+            self.status()
+        }
+        fn status(&mut self) -> Result<GripperStatus, GripperError> {
+            // A status read after closing happens after the lift: a "lost" object is gone.
+            let held = self.closed && self.object_present && !self.lost_after_lift;
+            Ok(self.status_with(held))
+        }
+        fn move_to(&mut self, c: &GripperCommand) -> Result<GripperStatus, GripperError> {
+            c.validate()?;
+            if self.activation != ActivationStatus::Activated {
+                return Err(GripperError::NotActivated);
+            }
+            self.closed = c.position > 0.5;
+            Ok(self.status_with(self.closed && self.object_present))
+        }
+    }
+
+    impl MockGripper {
+        fn status_with(&self, held: bool) -> GripperStatus {
+            GripperStatus {
+                activation: self.activation,
+                object: if held { ObjectDetection::ContactClosing } else { ObjectDetection::AtPosition },
+                fault: GripperFault::None,
+                requested_position: if self.closed { 1.0 } else { 0.0 },
+                position: if held {
+                    0.5
+                } else if self.closed {
+                    1.0
+                } else {
+                    0.0
+                },
+            }
+        }
+    }
+
+    fn config() -> GraspPrimitiveConfig {
+        GraspPrimitiveConfig {
+            home: [0.0; 6],
+            dropoff: UrPose::from_array([0.4, -0.5, 0.2, PI, 0.0, 0.0]),
+            pre_grasp_height_m: 0.1,
+            lift_z_m: 0.25,
+            transit: MotionLimits::TRANSIT,
+            fine: MotionLimits::FINE,
+            lift: MotionLimits::LIFT,
+            descent_stop_force_n: Some(20.0),
+            close_speed: 1.0,
+            close_force: 1.0,
+            open_speed: 1.0,
+            open_force: 0.5,
+        }
+    }
+
+    fn devices(object_present: bool) -> (MockArm, MockGripper) {
+        (
+            MockArm { clock: 0.0, log: Vec::new(), fail_on_descent: false, stop: None },
+            MockGripper {
+                object_present,
+                lost_after_lift: false,
+                closed: false,
+                activation: ActivationStatus::Activated,
+            },
+        )
+    }
+
+    #[test]
+    fn primitive_runs_every_phase_in_order_on_success() {
+        let (mut arm, mut gripper) = devices(true);
+        let mut phases = Phases(Vec::new(), false);
+        let cmd = GraspCommand::new(0.5, 0.0, 0.02, PI).unwrap();
+        let r = run_grasp_primitive(&mut arm, &mut gripper, &cmd, &config(), &mut phases).unwrap();
+        assert_eq!(phases.0, GraspPhase::ALL.to_vec());
+        assert!(phases.1);
+        assert!(r.device_success(), "{r:?}");
+        assert_eq!(r.command.yaw, 0.0, "yaw made canonical");
+        assert_eq!(
+            arm.log,
+            [
+                "Joint z=0.12 guard=false",
+                "Linear z=0.02 guard=true",
+                "Linear z=0.25 guard=false",
+                "Joint z=0.20 guard=false",
+                "joints"
+            ]
+        );
+        assert_eq!(r.durations.get(GraspPhase::Approach), 1.0);
+        assert_eq!(r.durations.total(), 5.0);
+    }
+
+    #[test]
+    fn primitive_skips_the_carry_after_a_miss() {
+        let (mut arm, mut gripper) = devices(false);
+        let mut phases = Phases(Vec::new(), false);
+        let cmd = GraspCommand::new(0.5, 0.0, 0.02, 0.0).unwrap();
+        let r = run_grasp_primitive(&mut arm, &mut gripper, &cmd, &config(), &mut phases).unwrap();
+        assert!(!phases.0.contains(&GraspPhase::Carry));
+        assert!(phases.0.ends_with(&[GraspPhase::Release, GraspPhase::Return]));
+        assert!(!r.object_detected_after_close && !r.device_success() && r.fault.is_none());
+    }
+
+    #[test]
+    fn primitive_reports_a_lost_object_and_stops_after_an_arm_fault() {
+        let (mut arm, mut gripper) = devices(true);
+        gripper.lost_after_lift = true;
+        let cmd = GraspCommand::new(0.5, 0.0, 0.02, 0.0).unwrap();
+        let r = run_grasp_primitive(&mut arm, &mut gripper, &cmd, &config(), &mut NoObserver).unwrap();
+        assert!(r.object_detected_after_close && !r.object_detected_after_lift && !r.device_success());
+
+        let (mut arm, mut gripper) = devices(true);
+        arm.fail_on_descent = true;
+        let r = run_grasp_primitive(&mut arm, &mut gripper, &cmd, &config(), &mut NoObserver).unwrap();
+        let fault = r.fault.unwrap();
+        assert_eq!(fault.phase, GraspPhase::Descend);
+        assert!(fault.protective_stop);
+        assert_eq!(arm.log.len(), 2, "no motion after the stop: {:?}", arm.log);
+        // The next attempt is refused until the stop is cleared.
+        assert!(matches!(
+            run_grasp_primitive(&mut arm, &mut gripper, &cmd, &config(), &mut NoObserver),
+            Err(GraspError::Arm(ArmError::ProtectiveStop(_)))
+        ));
+    }
+
+    #[test]
+    fn primitive_refuses_bad_input_before_moving() {
+        let (mut arm, mut gripper) = devices(true);
+        let cmd = GraspCommand { x: f64::NAN, y: 0.0, z: 0.0, yaw: 0.0 };
+        assert!(run_grasp_primitive(&mut arm, &mut gripper, &cmd, &config(), &mut NoObserver).is_err());
+        let mut bad = config();
+        bad.close_force = 3.0;
+        let cmd = GraspCommand::new(0.5, 0.0, 0.02, 0.0).unwrap();
+        assert!(run_grasp_primitive(&mut arm, &mut gripper, &cmd, &bad, &mut NoObserver).is_err());
+        gripper.activation = ActivationStatus::Reset;
+        assert!(matches!(
+            run_grasp_primitive(&mut arm, &mut gripper, &cmd, &config(), &mut NoObserver),
+            Err(GraspError::Gripper(GripperError::NotActivated))
+        ));
+        assert!(arm.log.is_empty());
+    }
 
     #[test]
     fn register_codes_round_trip() {

@@ -400,7 +400,12 @@ impl Arm for RemoteArm {
     fn move_joints(&mut self, target: &Joints, options: &MoveOptions) -> Result<MoveReport, ArmError> {
         lock(&self.link).move_joints(target, options)
     }
-    fn move_tcp(&mut self, base_from_tcp: &Pose, path: PathKind, options: &MoveOptions) -> Result<MoveReport, ArmError> {
+    fn move_tcp(
+        &mut self,
+        base_from_tcp: &Pose,
+        path: PathKind,
+        options: &MoveOptions,
+    ) -> Result<MoveReport, ArmError> {
         lock(&self.link).move_tcp(base_from_tcp, path, options)
     }
     fn protective_stop(&mut self) -> Result<Option<ProtectiveStop>, ArmError> {

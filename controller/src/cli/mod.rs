@@ -6,6 +6,7 @@ mod demo;
 mod frames;
 mod kin;
 mod model;
+mod sim;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -44,6 +45,10 @@ pub enum Command {
     /// Policy models: inspect the contract, run on a frame, benchmark.
     #[command(subcommand)]
     Model(model::ModelCmd),
+    /// The simulated cell: start the MuJoCo twin and run episodes with the shipped model.
+    Sim(sim::SimArgs),
+    /// Run the cell on its devices (`--device` = device link address).
+    Run(sim::RunArgs),
     /// Frame-transport demo: a synthetic camera process and a watcher, over iceoryx2.
     Demo(demo::DemoArgs),
 }
@@ -67,5 +72,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Kin(cmd) => kin::run(cmd),
         Command::Calib(cmd) => calib::run(cmd),
         Command::Model(cmd) => model::run(cmd),
+        Command::Sim(args) => sim::run_sim(args),
+        Command::Run(args) => sim::run_real(args),
     }
 }

@@ -1,0 +1,234 @@
+//! `hpsg sim`, `hpsg sim serve`, `hpsg run`: the cell, on the twin or on devices.
+
+use crate::config::CellConfig;
+use crate::run::{RunOptions, require_sim, run_cell};
+use crate::sim_serve::{ServeOptions, serve};
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode, Stdio};
+
+/// The example cell shipped with the repository (found from the source tree when the
+/// binary runs from `target/`).
+pub fn default_cell() -> PathBuf {
+    let local = PathBuf::from("cells/sim.toml");
+    if local.is_file() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../cells/sim.toml")
+}
+
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    #[command(subcommand)]
+    pub serve: Option<SimSub>,
+    /// Cell file (default: cells/sim.toml).
+    #[arg(long)]
+    pub cell: Option<PathBuf>,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 1)]
+    pub episodes: u32,
+    /// Seed of the first episode's scene.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Override the cell's model.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Override the object scenario (blocks10, blocks30).
+    #[arg(long)]
+    pub scenario: Option<String>,
+    /// Report directory (default: runs/sim-<unix time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// No per-attempt Q-map pictures.
+    #[arg(long)]
+    pub no_pictures: bool,
+    /// Override the episode's attempt limit (the paper's 30).
+    #[arg(long)]
+    pub max_attempts: Option<u32>,
+    /// Twin fault injection (tests): the camera stops after this many frames.
+    #[arg(long, hide = true)]
+    pub camera_frames: Option<u64>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SimSub {
+    /// Run only the twin (camera on iceoryx2 + devices on TCP) for a controller elsewhere.
+    Serve(ServeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    #[arg(long, default_value = "blocks10")]
+    pub scenario: String,
+    /// Device link address; port 0 picks a free one (printed on stdout).
+    #[arg(long, default_value = "127.0.0.1:0")]
+    pub listen: String,
+    #[arg(long, default_value = hpsg_hal::transport::DEFAULT_CAMERA_SERVICE)]
+    pub service: String,
+    #[arg(long, default_value_t = 15.0)]
+    pub camera_fps: f64,
+    /// Exit after this many controller connections.
+    #[arg(long)]
+    pub connections: Option<u32>,
+    /// Fault injection: the camera stops publishing after this many frames (as if its
+    /// process died).
+    #[arg(long)]
+    pub camera_frames: Option<u64>,
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Cell file.
+    #[arg(long)]
+    pub cell: PathBuf,
+    /// Device link address of the cell's devices (e.g. a running `hpsg sim serve`).
+    #[arg(long)]
+    pub device: String,
+    #[arg(long, default_value_t = 1)]
+    pub episodes: u32,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Ask the devices for ground truth (only the twin has it).
+    #[arg(long)]
+    pub truth: bool,
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+fn default_out(prefix: &str) -> PathBuf {
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    PathBuf::from(format!("runs/{prefix}-{t}"))
+}
+
+fn finish(opts: &RunOptions, title: &str) -> anyhow::Result<ExitCode> {
+    let outcome = run_cell(opts)?;
+    let report = crate::report::RunReport {
+        title: title.to_string(),
+        model: opts.cell.model_path.display().to_string(),
+        cell: opts.cell.path.display().to_string(),
+        started_utc: String::new(),
+        wall_s: outcome.wall_s,
+        episodes: &outcome.episodes,
+        attempts: &outcome.attempts,
+        stages: &outcome.stages,
+        frames_accepted: outcome.frames.accepted,
+        frames_rejected: serde_json::json!(
+            hpsg_hal::frame::FrameErrorKind::ALL
+                .iter()
+                .map(|k| (k.name().to_string(), outcome.frames.rejected_of(*k)))
+                .collect::<std::collections::BTreeMap<_, _>>()
+        ),
+        envelope_refusals: outcome.envelope_refusals,
+        commands_checked: outcome.commands.len(),
+    };
+    let (json, html) = crate::report::write_report(&opts.out_dir, &report)?;
+    let summary = crate::report::summarize(&outcome.episodes, &outcome.attempts);
+    println!("{}", crate::report::summary_line(&summary));
+    println!("report: {} ({})", html.display(), json.display());
+    if outcome.stopped_by_fault {
+        eprintln!("error: the run was stopped by a fault (see the log above and the report)");
+        return Ok(ExitCode::from(4));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
+    if let Some(SimSub::Serve(s)) = args.serve {
+        serve(&ServeOptions {
+            scenario: s.scenario,
+            listen: s.listen,
+            service: s.service,
+            camera_fps: s.camera_fps,
+            connections: s.connections,
+            camera_frames: s.camera_frames,
+        })?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let cell_path = args.cell.unwrap_or_else(default_cell);
+    let mut cell = CellConfig::load(&cell_path)?;
+    if let Some(m) = args.model {
+        anyhow::ensure!(m.is_file(), "model {} does not exist", m.display());
+        cell.model_path = m;
+    }
+    if let Some(n) = args.max_attempts {
+        anyhow::ensure!(n >= 1, "--max-attempts must be at least 1");
+        cell.file.episode.max_attempts = n;
+    }
+    // Fault "model refused": checked before the twin starts, nothing ever moves.
+    let report = hpsg_models::inspect::inspect(&cell.model_path)
+        .with_context(|| format!("model {} refused", cell.model_path.display()))?;
+    if let Some(v) = &report.violation {
+        bail!("model {} refused: it breaks the model contract ({}: {})", cell.model_path.display(), v.rule, v.detail);
+    }
+    hpsg_calib::config::Calibration::from_file(&cell.calibration_path)
+        .with_context(|| format!("loading calibration {}", cell.calibration_path.display()))?;
+    let sim = require_sim(&cell)?.clone();
+    let scenario = args.scenario.unwrap_or(sim.scenario);
+    // A service of our own, so two `hpsg sim` runs on one machine never see each other.
+    let service = format!("hpsg/sim/{}/rgbd", std::process::id());
+    cell.file.camera.service = service.clone();
+    let exe = std::env::current_exe().context("locating the hpsg binary")?;
+    tracing::info!(%scenario, "starting the MuJoCo twin (hpsg sim serve)");
+    let mut twin = Command::new(exe)
+        .args(["sim", "serve", "--scenario", &scenario, "--service", &service, "--connections", "1"])
+        .args(["--camera-fps", &sim.camera_fps.to_string()])
+        .args(args.camera_frames.map(|n| vec!["--camera-frames".to_string(), n.to_string()]).unwrap_or_default())
+        .stdout(Stdio::piped())
+        .spawn()
+        .context("starting the twin process")?;
+    let stdout = twin.stdout.take().context("twin stdout")?;
+    let mut first = String::new();
+    BufReader::new(stdout).read_line(&mut first).context("reading the twin's address")?;
+    let addr = match serde_json::from_str::<serde_json::Value>(&first)
+        .ok()
+        .and_then(|v| v["listening"].as_str().map(String::from))
+    {
+        Some(a) => a,
+        None => {
+            let _ = twin.kill();
+            bail!("the twin did not start (its first line was {first:?}); see its log above");
+        }
+    };
+    let opts = RunOptions {
+        cell,
+        device_addr: addr,
+        episodes: args.episodes,
+        seed: args.seed,
+        out_dir: args.out.unwrap_or_else(|| default_out("sim")),
+        truth: true,
+        pictures: !args.no_pictures,
+        progress: args.episodes > 1 && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    };
+    let result = finish(&opts, "HPSG simulated cell");
+    // The twin exits after our connection closed; don't leave it behind in any case.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        match twin.try_wait() {
+            Ok(Some(_)) => break,
+            _ if std::time::Instant::now() > deadline => {
+                let _ = twin.kill();
+                let _ = twin.wait();
+                break;
+            }
+            _ => std::thread::sleep(std::time::Duration::from_millis(50)),
+        }
+    }
+    result
+}
+
+pub fn run_real(args: RunArgs) -> anyhow::Result<ExitCode> {
+    let cell = CellConfig::load(&args.cell)?;
+    let opts = RunOptions {
+        cell,
+        device_addr: args.device,
+        episodes: args.episodes,
+        seed: args.seed,
+        out_dir: args.out.unwrap_or_else(|| default_out("run")),
+        truth: args.truth,
+        pictures: true,
+        progress: args.episodes > 1 && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    };
+    finish(&opts, "HPSG cell run")
+}

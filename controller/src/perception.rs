@@ -1,0 +1,297 @@
+//! The perception half of the loop (DESIGN §3, steps 1–7), in its own thread.
+//!
+//! One cycle: wait (blocking, WaitSet) for a frame captured after `not_before_ns` → validate
+//! → heightmap → 8-rotation batch → ONNX Runtime → Q maps → action → grasp pose, IK and
+//! envelope check. Each stage is timed against its budget; a cycle with any stage over
+//! budget is **stale**: it is logged, counted and thrown away, and the next frame is used.
+//! Nothing from a stale or failed cycle reaches the motion side.
+//!
+//! Everything a cycle touches is allocated when the thread starts (heightmap, model
+//! buffers, Q maps, candidate list); steady-state cycles do not allocate (see the
+//! counting-allocator test in `controller/tests/`).
+
+use crate::config::StageBudgets;
+use crate::telemetry::{StageHistograms, stage_index};
+use hpsg_calib::config::Calibration;
+use hpsg_calib::grasp::{GraspAction, GraspError, GraspPlan, plan_action};
+use hpsg_calib::heightmap::Heightmap;
+use hpsg_calib::projection::HeightmapProjector;
+use hpsg_hal::frame::{FrameLimits, FrameStats, FrameValidator, monotonic_now_ns};
+use hpsg_hal::kinematics::Joints;
+use hpsg_hal::transport::{FrameSubscriber, SubscriberOptions, WaitOutcome};
+use hpsg_models::Pipeline;
+use hpsg_models::select::{Action, ExplorationRule, Explorer, Selection};
+use std::time::{Duration, Instant};
+
+/// What the supervisor asks for: a grasp planned from a frame captured after
+/// `not_before_ns` (when the arm had left the camera's view).
+#[derive(Debug, Clone, Copy)]
+pub struct PerceptionRequest {
+    pub not_before_ns: u64,
+    /// Current joints: IK picks the solution nearest to them.
+    pub joints: Joints,
+    pub epsilon: f64,
+}
+
+/// A grasp ready for the motion side.
+#[derive(Debug, Clone, Copy)]
+pub struct PlannedGrasp {
+    pub frame_sequence: u64,
+    pub capture_ns: u64,
+    pub selection: Selection,
+    /// The action actually planned (a later candidate if the selected one was unreachable).
+    pub action: Action,
+    pub plan: GraspPlan,
+    /// Candidates refused before this one (unreachable / outside the envelope).
+    pub refused_candidates: u32,
+    /// Stage times of this cycle (ms), in [`crate::telemetry::STAGES`] order.
+    pub stage_ms: [f64; 9],
+}
+
+/// Why a request produced no grasp. Each maps to a cell fault with a defined reaction.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum PerceptionFault {
+    #[error("no valid frame for {waited_ms} ms ({publishers} camera publisher(s) connected)")]
+    FrameTimeout { waited_ms: u64, publishers: usize },
+    #[error("camera process gone: no publisher on the frame service after {waited_ms} ms")]
+    CameraGone { waited_ms: u64 },
+    #[error("frame transport failed: {0}")]
+    Transport(String),
+    #[error("model failed at run time: {0}")]
+    Model(String),
+    #[error("every action of the Q maps is masked (nothing graspable in view)")]
+    NoAction,
+    #[error("no candidate grasp is executable: {0}")]
+    Unplannable(GraspError),
+}
+
+/// Counters that outlive one cycle.
+#[derive(Debug, Default, Clone)]
+pub struct PerceptionCounters {
+    pub cycles: u64,
+    pub stale_cycles: u64,
+    pub frames_too_early: u64,
+    pub projection_rejects: u64,
+}
+
+/// Everything the perception thread owns.
+pub struct Perception {
+    subscriber: FrameSubscriber,
+    validator: FrameValidator,
+    projector: HeightmapProjector,
+    heightmap: Heightmap,
+    pipeline: Pipeline,
+    explorer: Explorer,
+    calibration: Calibration,
+    budgets: StageBudgets,
+    frame_timeout: Duration,
+    candidates: Vec<Action>,
+    pub histograms: StageHistograms,
+    pub counters: PerceptionCounters,
+}
+
+/// Candidates tried when the selected action cannot be planned (argmax + 3 distinct, the
+/// same rule as exploration).
+const MAX_CANDIDATES: usize = 4;
+
+impl Perception {
+    /// Open the camera service and take ownership of the loaded model. Call in the thread
+    /// that will run the cycles (iceoryx2 ports are not `Send`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        service: &str,
+        limits: FrameLimits,
+        calibration: Calibration,
+        mut pipeline: Pipeline,
+        budgets: StageBudgets,
+        frame_timeout: Duration,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let subscriber = FrameSubscriber::open(service, &SubscriberOptions::default())
+            .with_context(|| format!("opening camera service '{service}'"))?;
+        let projector = HeightmapProjector::new(&calibration).context("precomputing the heightmap projection")?;
+        let heightmap = projector.new_heightmap();
+        anyhow::ensure!(
+            heightmap.size == pipeline.contract().heightmap_size,
+            "calibration grid is {} cells, the model expects {}",
+            heightmap.size,
+            pipeline.contract().heightmap_size
+        );
+        // Grasps only inside the calibrated workspace footprint (all cells are, for a
+        // square grid; the hook is here for cells with keep-out zones).
+        let mask = vec![true; heightmap.size * heightmap.size];
+        pipeline.set_workspace_mask(&mask).context("setting the workspace mask")?;
+        Ok(Self {
+            subscriber,
+            validator: FrameValidator::new(limits),
+            projector,
+            heightmap,
+            pipeline,
+            explorer: Explorer::new(seed, ExplorationRule::default()),
+            calibration,
+            budgets,
+            frame_timeout,
+            candidates: Vec::with_capacity(MAX_CANDIDATES),
+            histograms: StageHistograms::new(),
+            counters: PerceptionCounters::default(),
+        })
+    }
+
+    pub fn frame_stats(&self) -> &FrameStats {
+        self.validator.stats()
+    }
+
+    /// The heightmap of the last successful cycle.
+    pub fn heightmap(&self) -> &Heightmap {
+        &self.heightmap
+    }
+
+    /// The pipeline (Q maps of the last cycle, contract).
+    pub fn pipeline(&self) -> &Pipeline {
+        &self.pipeline
+    }
+
+    /// Run cycles until one produces a fresh, executable grasp, or a fault.
+    pub fn perceive(&mut self, req: &PerceptionRequest) -> Result<PlannedGrasp, PerceptionFault> {
+        let start = Instant::now();
+        loop {
+            let waited = start.elapsed();
+            let Some(left) = self.frame_timeout.checked_sub(waited) else {
+                let publishers = self.subscriber.cleanup_and_count_publishers();
+                let waited_ms = waited.as_millis() as u64;
+                return Err(if publishers == 0 {
+                    PerceptionFault::CameraGone { waited_ms }
+                } else {
+                    PerceptionFault::FrameTimeout { waited_ms, publishers }
+                });
+            };
+            if let Some(result) = self.cycle(req, left)? {
+                return Ok(result);
+            }
+        }
+    }
+
+    /// One cycle on the next frame. `Ok(None)`: no usable result from this frame (too early,
+    /// rejected, stale); the caller tries the next one.
+    fn cycle(&mut self, req: &PerceptionRequest, wait: Duration) -> Result<Option<PlannedGrasp>, PerceptionFault> {
+        let mut stage_ms = [0.0f64; 9];
+        let mut over_budget = false;
+        let budgets = self.budgets.named();
+        let mut mark = |hist: &mut StageHistograms, name: &str, d: Duration| {
+            let i = stage_index(name).expect("known stage");
+            let ms = d.as_secs_f64() * 1e3;
+            stage_ms[i] = ms;
+            hist.record(i, d);
+            if let Some((_, budget)) = budgets.iter().find(|(n, _)| *n == name)
+                && ms > *budget
+            {
+                hist.record_miss(i);
+                over_budget = true;
+                tracing::warn!(stage = name, ms, budget_ms = budget, "stage over budget: result will be discarded");
+            }
+        };
+
+        let t_wait = Instant::now();
+        let frame = match self.subscriber.wait_for_frame(wait).map_err(|e| PerceptionFault::Transport(e.to_string()))? {
+            WaitOutcome::Frame(f) => f,
+            WaitOutcome::Timeout | WaitOutcome::Interrupted => return Ok(None),
+        };
+        mark(&mut self.histograms, "wait", t_wait.elapsed());
+        if frame.new_publisher {
+            tracing::warn!("camera restarted (new publisher): frame sequence reset");
+            self.validator.reset_sequence();
+        }
+
+        let t = Instant::now();
+        let view = match self.validator.validate(&frame, monotonic_now_ns()) {
+            Ok(v) => v,
+            Err(e) => {
+                tracing::warn!(kind = %e.kind(), "frame rejected: {e}");
+                return Ok(None);
+            }
+        };
+        let (sequence, capture_ns) = (view.header.sequence, view.header.capture_time_ns);
+        if capture_ns < req.not_before_ns {
+            // Taken while the arm was still in view: the scene in it is not the scene now.
+            self.counters.frames_too_early += 1;
+            return Ok(None);
+        }
+        mark(&mut self.histograms, "validate", t.elapsed());
+
+        let t = Instant::now();
+        if let Err(e) = self.projector.project(&view, &mut self.heightmap) {
+            self.counters.projection_rejects += 1;
+            tracing::error!("frame does not match the calibration: {e}");
+            return Ok(None);
+        }
+        drop(frame); // release the shared-memory sample as soon as it has been read
+        mark(&mut self.histograms, "heightmap", t.elapsed());
+
+        let times = self.pipeline.infer_timed(&self.heightmap).map_err(|e| PerceptionFault::Model(e.to_string()))?;
+        mark(&mut self.histograms, "preprocess", times.pre);
+        mark(&mut self.histograms, "infer", times.ort);
+        mark(&mut self.histograms, "postprocess", times.post);
+
+        let t = Instant::now();
+        let q = self.pipeline.qmaps().view();
+        let selection = self.explorer.select(q, req.epsilon).ok_or(PerceptionFault::NoAction)?;
+        mark(&mut self.histograms, "select", t.elapsed());
+
+        let t = Instant::now();
+        // The selected action first; only if it cannot be executed, the next best distinct
+        // candidates (argmax + 3 under the exploration rule), so a single unreachable
+        // pixel does not cost an attempt.
+        let plan_one = |action: &Action| {
+            let ga = GraspAction { rotation: action.rotation, row: action.row, col: action.col };
+            plan_action(&self.calibration, &self.heightmap, ga, &req.joints)
+        };
+        let mut planned = None;
+        let mut last_error = None;
+        match plan_one(&selection.action) {
+            Ok(plan) => planned = Some((selection.action, plan, 0)),
+            Err(e) => {
+                tracing::debug!(action = ?selection.action, "selected grasp refused: {e}");
+                last_error = Some(e);
+                self.explorer.candidates(q, MAX_CANDIDATES, &mut self.candidates);
+                let mut refused = 1;
+                for action in self.candidates.iter().filter(|a| **a != selection.action) {
+                    match plan_one(action) {
+                        Ok(plan) => {
+                            planned = Some((*action, plan, refused));
+                            break;
+                        }
+                        Err(e) => {
+                            tracing::debug!(?action, "candidate refused: {e}");
+                            refused += 1;
+                            last_error = Some(e);
+                        }
+                    }
+                }
+            }
+        }
+        mark(&mut self.histograms, "pose", t.elapsed());
+        self.counters.cycles += 1;
+        let Some((action, plan, refused_candidates)) = planned else {
+            return Err(PerceptionFault::Unplannable(last_error.expect("at least one candidate was tried")));
+        };
+        let planned_ns = monotonic_now_ns();
+        let e2e = Duration::from_nanos(planned_ns.saturating_sub(capture_ns));
+        let i = stage_index("frame_to_grasp").expect("known stage");
+        stage_ms[i] = e2e.as_secs_f64() * 1e3;
+        self.histograms.record(i, e2e);
+        if over_budget {
+            self.counters.stale_cycles += 1;
+            return Ok(None);
+        }
+        Ok(Some(PlannedGrasp {
+            frame_sequence: sequence,
+            capture_ns,
+            selection,
+            action,
+            plan,
+            refused_candidates,
+            stage_ms,
+        }))
+    }
+}

@@ -1,0 +1,309 @@
+//! Running a cell: wire the threads together, run episodes, write the report.
+//!
+//! ```text
+//!  camera process ──iceoryx2──▶ perception thread ──plan──▶ supervisor ──job──▶ motion thread ──TCP──▶ devices
+//!                                (wait…pose, budgets)      (state machine)     (primitive, envelope)
+//! ```
+//!
+//! The same code runs the real cell and the MuJoCo twin; only the device address differs
+//! (and the twin can also report ground truth, used for the paper's metrics).
+
+use crate::cell::{AttemptRecord, AttemptTruth, EpisodeRecord, Supervisor, TruthSource};
+use crate::config::CellConfig;
+use crate::motion::{CommandRecord, GuardedArm, MotionDone, MotionJob, motion_thread};
+use crate::perception::{Perception, PerceptionFault, PerceptionRequest, PlannedGrasp};
+use crate::telemetry::{STAGES, StageSummary};
+use anyhow::{Context, bail};
+use crossbeam_channel::bounded;
+use hpsg_calib::config::Calibration;
+use hpsg_hal::devices::GraspCommand;
+use hpsg_hal::frame::{FrameLimits, FrameStats};
+use hpsg_hal::link::{LinkOptions, RemoteDevices, RemotePhaseObserver, SharedLink};
+use hpsg_models::Pipeline;
+use hpsg_models::contract::ModelKind;
+use hpsg_models::runtime::RuntimeConfig;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// What `run_cell` needs beyond the cell file.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub cell: CellConfig,
+    /// Device link address (`hpsg sim serve` prints it).
+    pub device_addr: String,
+    pub episodes: u32,
+    /// Seed of episode 0; episode k uses `seed + k`.
+    pub seed: u64,
+    /// Report directory (created).
+    pub out_dir: PathBuf,
+    /// Ask the device for ground truth (the twin can; a real cell cannot).
+    pub truth: bool,
+    /// Write a Q-map overlay PNG per attempt.
+    pub pictures: bool,
+    /// Show a progress bar (off in tests and when stderr is not a terminal).
+    pub progress: bool,
+}
+
+/// Everything a run produced.
+pub struct RunOutcome {
+    pub episodes: Vec<EpisodeRecord>,
+    pub attempts: Vec<AttemptRecord>,
+    pub stages: Vec<StageSummary>,
+    pub frames: FrameStats,
+    pub commands: Vec<CommandRecord>,
+    pub envelope_refusals: u64,
+    pub stopped_by_fault: bool,
+    pub wall_s: f64,
+}
+
+/// Ground truth over the device link's `sim_*` extension requests.
+struct LinkTruth(SharedLink);
+
+impl LinkTruth {
+    fn call(&self, name: &str, args: serde_json::Value) -> anyhow::Result<serde_json::Value> {
+        let mut link = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        Ok(link.call_extension(name, args)?)
+    }
+}
+
+impl TruthSource for LinkTruth {
+    fn reset(&mut self, seed: u64) -> anyhow::Result<usize> {
+        let v = self.call("sim_reset", serde_json::json!({ "seed": seed }))?;
+        v["objects"].as_u64().map(|n| n as usize).context("sim_reset answer without 'objects'")
+    }
+    fn begin_attempt(&mut self, command: &GraspCommand) -> anyhow::Result<()> {
+        self.call("sim_begin_attempt", serde_json::to_value(command)?).map(|_| ())
+    }
+    fn end_attempt(&mut self) -> anyhow::Result<AttemptTruth> {
+        let v = self.call("sim_end_attempt", serde_json::Value::Null)?;
+        serde_json::from_value(v).context("sim_end_attempt answer")
+    }
+}
+
+struct PerceptionExit {
+    stages: Vec<StageSummary>,
+    frames: FrameStats,
+}
+
+/// Run `opts.episodes` episodes on the cell. Errors before the first motion (bad model,
+/// bad calibration, device unreachable) are returned; faults during the run end it in the
+/// safe state and are in the outcome.
+pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
+    let started = Instant::now();
+    let file = &opts.cell.file;
+    std::fs::create_dir_all(&opts.out_dir).with_context(|| format!("creating {}", opts.out_dir.display()))?;
+    let calibration = Calibration::from_file(&opts.cell.calibration_path)
+        .with_context(|| format!("loading calibration {}", opts.cell.calibration_path.display()))?;
+    // Fault "model refused": the model is checked before anything moves.
+    let runtime = RuntimeConfig { intra_threads: file.policy.intra_threads, ..RuntimeConfig::default() };
+    let pipeline = Pipeline::load(&opts.cell.model_path, ModelKind::Policy, &runtime)
+        .with_context(|| format!("model {} refused", opts.cell.model_path.display()))?;
+    tracing::info!(model = %opts.cell.model_path.display(), "model accepted");
+
+    let devices = RemoteDevices::connect(&opts.device_addr, LinkOptions::default())
+        .with_context(|| format!("connecting to the devices at {}", opts.device_addr))?;
+    tracing::info!(device = devices.device(), addr = %opts.device_addr, "device link up");
+    let (arm, gripper, link) = devices.split();
+    let envelope = *calibration.envelope();
+    let guarded = GuardedArm::new(arm, envelope, *calibration.robot());
+    let primitive = file.motion;
+    primitive.validate().context("invalid [motion] settings in the cell file")?;
+
+    // Motion thread: bounded channels of one — at most one job in flight, never a queue of
+    // stale grasps.
+    let (job_tx, job_rx) = bounded::<MotionJob>(1);
+    let (done_tx, done_rx) = bounded::<MotionDone>(1);
+    let observer = Box::new(RemotePhaseObserver(std::sync::Arc::clone(&link)));
+    let motion = std::thread::Builder::new()
+        .name("motion".into())
+        .spawn(move || motion_thread(guarded, gripper, observer, primitive, job_rx, done_tx))
+        .context("starting the motion thread")?;
+
+    // Perception thread: owns the frame subscriber (iceoryx2 ports stay on their thread).
+    let (req_tx, req_rx) = bounded::<PerceptionRequest>(1);
+    let (plan_tx, plan_rx) = bounded::<Result<PlannedGrasp, PerceptionFault>>(1);
+    let (ready_tx, ready_rx) = bounded::<anyhow::Result<()>>(1);
+    let cam = file.camera.clone();
+    let budgets = file.budgets_ms;
+    let seed = file.policy.seed;
+    let pictures = opts.pictures.then(|| opts.out_dir.clone());
+    let perception = std::thread::Builder::new()
+        .name("perception".into())
+        .spawn(move || -> PerceptionExit {
+            let limits = FrameLimits {
+                max_age_ms: cam.max_frame_age_ms,
+                min_valid_depth_fraction: cam.min_valid_depth_fraction,
+                camera_id: Some(cam.camera_id),
+                ..FrameLimits::default()
+            };
+            let timeout = Duration::from_millis(cam.frame_timeout_ms);
+            let mut p = match Perception::new(&cam.service, limits, calibration, pipeline, budgets, timeout, seed) {
+                Ok(p) => {
+                    let _ = ready_tx.send(Ok(()));
+                    p
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e));
+                    return PerceptionExit { stages: Vec::new(), frames: FrameStats::default() };
+                }
+            };
+            let mut n = 0u32;
+            for req in req_rx {
+                let result = p.perceive(&req);
+                if let (Ok(plan), Some(dir)) = (&result, &pictures) {
+                    // Off the timed path: the cycle is over, the plan already made.
+                    n += 1;
+                    let path = dir.join(format!("attempt-{n:04}.png"));
+                    let action = plan.action;
+                    if let Err(e) = hpsg_models::overlay::write_overlay_png(
+                        &path,
+                        p.heightmap(),
+                        p.pipeline().qmaps(),
+                        Some(&action),
+                        &[],
+                    ) {
+                        tracing::warn!("could not write {}: {e}", path.display());
+                    }
+                }
+                if plan_tx.send(result).is_err() {
+                    break;
+                }
+            }
+            PerceptionExit { stages: p.histograms.summary(), frames: p.frame_stats().clone() }
+        })
+        .context("starting the perception thread")?;
+    ready_rx.recv().context("perception thread ended during start-up")??;
+
+    let progress = if opts.progress {
+        let bar = indicatif::ProgressBar::new(opts.episodes as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} episode {pos}/{len} [{bar:30}] {elapsed} {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        Some(bar)
+    } else {
+        None
+    };
+    let bar = progress.clone();
+    let mut picture_counter = 0u32;
+    let pictures_on = opts.pictures;
+    let mut sup = Supervisor {
+        perception_tx: req_tx,
+        perception_rx: plan_rx,
+        motion_tx: job_tx,
+        motion_rx: done_rx,
+        truth: if opts.truth { Some(Box::new(LinkTruth(std::sync::Arc::clone(&link)))) } else { None },
+        max_attempts: file.episode.max_attempts,
+        stuck_after: file.episode.stuck_after,
+        epsilon: file.policy.epsilon,
+        perception_deadline: Duration::from_millis(file.camera.frame_timeout_ms) * 4 + Duration::from_secs(30),
+        motion_deadline: Duration::from_secs(120),
+        // A plan is executed only while its frame is younger than the frame age limit plus
+        // the perception budgets: a plan that waited longer shows a scene that may be gone.
+        max_plan_age: Duration::from_secs_f64(
+            (file.camera.max_frame_age_ms + file.budgets_ms.named().iter().map(|(_, b)| b).sum::<f64>()) / 1e3,
+        ),
+        joints: primitive.home,
+        out_of_view_ns: 0,
+        protective_stops_this_episode: 0,
+        on_attempt: Box::new(move |a: &AttemptRecord| {
+            let line = attempt_line(a);
+            match &bar {
+                Some(b) => b.println(line),
+                None => println!("{line}"),
+            }
+        }),
+    };
+
+    let mut episodes = Vec::new();
+    let mut attempts: Vec<AttemptRecord> = Vec::new();
+    let mut stopped = false;
+    match sup.home(true) {
+        Err((fault, msg)) => {
+            tracing::error!(?fault, "cannot bring the cell to its start state: {msg}");
+            stopped = true;
+        }
+        Ok(_) => {
+            for k in 0..opts.episodes {
+                let (ep, mut atts, stop) = sup.run_episode(k, opts.seed + k as u64);
+                for a in &mut atts {
+                    if pictures_on && a.frame_sequence.is_some() {
+                        picture_counter += 1;
+                        a.picture = Some(format!("attempt-{picture_counter:04}.png"));
+                    }
+                }
+                if let Some(b) = &progress {
+                    b.inc(1);
+                    b.set_message(format!("last: {:?} after {} attempts", ep.end, ep.attempts));
+                }
+                println!(
+                    "episode {} seed {}: {:?}, {} attempts, {} successes, {} collisions",
+                    ep.episode, ep.seed, ep.end, ep.attempts, ep.successes, ep.collisions
+                );
+                episodes.push(ep);
+                attempts.append(&mut atts);
+                if stop {
+                    stopped = true;
+                    break;
+                }
+            }
+        }
+    }
+    if let Some(b) = &progress {
+        b.finish_and_clear();
+    }
+    // Orderly shutdown: the motion thread finishes its job, perception its cycle.
+    let _ = sup.motion_tx.send(MotionJob::Shutdown);
+    let Supervisor { perception_tx, motion_tx, .. } = sup;
+    drop(perception_tx);
+    drop(motion_tx);
+    let commands = motion.join().map_err(|_| anyhow::anyhow!("motion thread panicked"))?;
+    let exit = perception.join().map_err(|_| anyhow::anyhow!("perception thread panicked"))?;
+    let envelope_refusals = commands.iter().filter(|c| !c.accepted).count() as u64;
+    Ok(RunOutcome {
+        episodes,
+        attempts,
+        stages: exit.stages,
+        frames: exit.frames,
+        commands,
+        envelope_refusals,
+        stopped_by_fault: stopped,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// One line per attempt for the terminal.
+pub fn attempt_line(a: &AttemptRecord) -> String {
+    let fmt_ms = |i: usize| a.stage_ms.map(|s| format!("{:.0}", s[i])).unwrap_or_else(|| "-".into());
+    let e2e = STAGES.iter().position(|s| *s == "frame_to_grasp").map(fmt_ms).unwrap_or_default();
+    let what = match (&a.command, &a.fault) {
+        (Some(c), _) => format!("grasp ({:.3}, {:.3}, {:.3}) yaw {:5.1}°", c.x, c.y, c.z, c.yaw.to_degrees()),
+        (None, Some(f)) => format!("no grasp ({f:?})"),
+        (None, None) => "no grasp".into(),
+    };
+    let truth = match &a.truth {
+        Some(t) => format!(
+            "truth: {}{} ({} left)",
+            if t.success { "success" } else { "fail" },
+            if t.collision { ", collision" } else { "" },
+            t.objects_remaining
+        ),
+        None => String::new(),
+    };
+    format!(
+        "  ep {} #{:02} {what}  device: {}  {truth}  frame→grasp {e2e} ms{}",
+        a.episode,
+        a.attempt,
+        if a.device_success { "held" } else { "empty" },
+        a.fault_message.as_ref().map(|m| format!("  [{m}]")).unwrap_or_default()
+    )
+}
+
+/// Fails if the configured device kind does not match what the caller wants to run.
+pub fn require_sim(cell: &CellConfig) -> anyhow::Result<&crate::config::SimDeviceConfig> {
+    match &cell.file.device {
+        crate::config::DeviceConfig::Sim(s) => Ok(s),
+        #[allow(unreachable_patterns)]
+        _ => bail!("{}: device kind is not 'sim'", cell.path.display()),
+    }
+}

@@ -1,0 +1,172 @@
+//! `hpsg sim serve`: the MuJoCo twin as a device process.
+//!
+//! Like the real cell, where the camera, the UR controller and the gripper are separate
+//! devices, the twin runs apart from the controller:
+//!
+//! * a **camera thread** renders the top RGB-D camera from the live physics state and
+//!   publishes it on iceoryx2 at a fixed rate (it sees the arm move, as a real camera would);
+//! * the **device link** (TCP, [`hpsg_hal::link`]) serves the arm and the gripper to one
+//!   controller at a time, plus the twin's own requests:
+//!   `sim_reset {seed}` → `{objects}`, `sim_begin_attempt {x,y,z,yaw}`,
+//!   `sim_end_attempt` → ground truth `{success, collision, scene_changed, objects_remaining}`.
+//!
+//! The first line on stdout is `{"listening": "127.0.0.1:PORT", "service": "…"}` so a
+//! parent process (`hpsg sim`, the tests) can connect.
+
+use crate::cell::AttemptTruth;
+use anyhow::Context;
+use hpsg_hal::devices::{GraspCommand, GraspPhase};
+use hpsg_hal::link::{DeviceServer, bind, serve_connection};
+use hpsg_sim::cell::{SimArm, SimGripper};
+use hpsg_sim::env::{EnvConfig, ExternalAttempt, SimEnv};
+use std::io::Write;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// Settings of a twin process.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    pub scenario: String,
+    pub listen: String,
+    pub service: String,
+    pub camera_fps: f64,
+    /// Serve this many controller connections, then exit (None: until SIGINT/SIGTERM).
+    pub connections: Option<u32>,
+    /// Fault injection: stop the camera after this many frames.
+    pub camera_frames: Option<u64>,
+}
+
+struct TwinServer {
+    env: SimEnv,
+    arm: SimArm,
+    gripper: SimGripper,
+    attempt: Option<ExternalAttempt>,
+}
+
+impl DeviceServer for TwinServer {
+    type Arm = SimArm;
+    type Gripper = SimGripper;
+
+    fn name(&self) -> String {
+        "mujoco-twin".into()
+    }
+    fn arm(&mut self) -> &mut SimArm {
+        &mut self.arm
+    }
+    fn gripper(&mut self) -> &mut SimGripper {
+        &mut self.gripper
+    }
+    fn phase(&mut self, phase: GraspPhase) {
+        if let Some(a) = self.attempt.as_mut() {
+            a.phase(phase);
+        }
+    }
+    fn handle_extension(&mut self, name: &str, args: serde_json::Value) -> Result<serde_json::Value, String> {
+        match name {
+            "sim_reset" => {
+                let seed = args["seed"].as_u64().ok_or("sim_reset needs {\"seed\": u64}")?;
+                self.attempt = None;
+                self.env.reset(seed).map_err(|e| format!("reset failed: {e}"))?;
+                Ok(serde_json::json!({ "objects": self.env.objects_remaining() }))
+            }
+            "sim_begin_attempt" => {
+                let command: GraspCommand = serde_json::from_value(args)
+                    .map_err(|e| format!("sim_begin_attempt needs a grasp command: {e}"))?;
+                let a =
+                    self.env.begin_external_attempt(&command).map_err(|e| format!("cannot start the attempt: {e}"))?;
+                self.attempt = Some(a);
+                Ok(serde_json::Value::Null)
+            }
+            "sim_end_attempt" => {
+                let pending = self.attempt.take().ok_or("no attempt in progress (send sim_begin_attempt first)")?;
+                let a = self
+                    .env
+                    .end_external_attempt(pending, None)
+                    .map_err(|e| format!("cannot judge the attempt: {e}"))?;
+                let truth = AttemptTruth {
+                    success: a.record.success,
+                    collision: a.record.collision,
+                    scene_changed: a.record.scene_changed.unwrap_or(false),
+                    objects_remaining: a.objects_remaining,
+                };
+                serde_json::to_value(truth).map_err(|e| e.to_string())
+            }
+            "sim_objects_remaining" => Ok(serde_json::json!(self.env.objects_remaining())),
+            _ => Err(format!("unknown extension request '{name}'")),
+        }
+    }
+}
+
+/// Run the twin until `connections` controllers have come and gone, or a signal.
+pub fn serve(opts: &ServeOptions) -> anyhow::Result<()> {
+    let scenario = opts.scenario.parse().map_err(|e| anyhow::anyhow!("{e}")).context("--scenario")?;
+    let config = EnvConfig { scenario, ..EnvConfig::default() };
+    let env = SimEnv::new(config).context("building the MuJoCo cell")?;
+    let cell = env.cell().clone();
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
+    }
+    let camera = {
+        let cell = cell.clone();
+        let stop = Arc::clone(&stop);
+        let config = hpsg_sim::camera::PublisherConfig {
+            service: opts.service.clone(),
+            rate_hz: opts.camera_fps,
+            max_frames: opts.camera_frames,
+            ..Default::default()
+        };
+        std::thread::Builder::new().name("sim-camera".into()).spawn(move || {
+            let r = hpsg_sim::camera::run_camera_publisher(&cell, &config, &stop);
+            match &r {
+                Err(e) => {
+                    tracing::error!("sim camera stopped: {e}");
+                    // Without a camera the twin is no twin: stop the whole process.
+                    stop.store(true, Ordering::Relaxed);
+                }
+                Ok(stats) if config.max_frames.is_some() => {
+                    tracing::warn!(frames = stats.frames, "sim camera stopped after its frame limit (fault injection)")
+                }
+                Ok(_) => {}
+            }
+            r
+        })?
+    };
+    let listener = bind(&opts.listen)?;
+    listener.set_nonblocking(true)?;
+    let addr = listener.local_addr()?;
+    {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "{}", serde_json::json!({ "listening": addr.to_string(), "service": opts.service }))?;
+        out.flush()?;
+    }
+    tracing::info!(%addr, service = %opts.service, "MuJoCo twin ready");
+    let mut server = TwinServer { arm: cell.arm(), gripper: cell.gripper(), env, attempt: None };
+    let mut served = 0;
+    while !stop.load(Ordering::Relaxed) && opts.connections.is_none_or(|n| served < n) {
+        match listener.accept() {
+            Ok((stream, peer)) => {
+                stream.set_nonblocking(false)?;
+                tracing::info!(%peer, "controller connected");
+                let stop_flag = Arc::clone(&stop);
+                if let Err(e) = serve_connection(&mut server, stream, Duration::from_millis(100), &|| {
+                    stop_flag.load(Ordering::Relaxed)
+                }) {
+                    tracing::warn!("controller link ended: {e}");
+                }
+                tracing::info!(%peer, "controller disconnected");
+                served += 1;
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::thread::sleep(Duration::from_millis(20)),
+            Err(e) => return Err(e).context("accepting a controller connection"),
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    match camera.join() {
+        Ok(Ok(stats)) => tracing::info!(frames = stats.frames, "camera thread done"),
+        Ok(Err(e)) => return Err(anyhow::anyhow!("sim camera failed: {e}")),
+        Err(_) => anyhow::bail!("sim camera thread panicked"),
+    }
+    Ok(())
+}

@@ -1,0 +1,100 @@
+//! Stage latency histograms and counters of the loop.
+//!
+//! One HDR histogram per perception stage (microsecond resolution, 3 significant
+//! digits), allocated at start-up; recording never allocates. Summaries (p50, p99, max,
+//! budget misses) go into the run report.
+
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use std::time::Duration;
+
+/// Names of the timed stages, in loop order. `frame_to_grasp` is the end-to-end time from
+/// the frame's capture stamp to the planned, checked grasp.
+pub const STAGES: [&str; 9] =
+    ["wait", "validate", "heightmap", "preprocess", "infer", "postprocess", "select", "pose", "frame_to_grasp"];
+
+/// Index of a stage in [`STAGES`].
+pub fn stage_index(name: &str) -> Option<usize> {
+    STAGES.iter().position(|s| *s == name)
+}
+
+pub struct StageHistograms {
+    hist: Vec<Histogram<u64>>,
+    misses: Vec<u64>,
+}
+
+impl Default for StageHistograms {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl StageHistograms {
+    pub fn new() -> Self {
+        // 1 us .. 60 s: anything longer is clamped to the top bucket (and is a fault anyway).
+        let hist = STAGES
+            .iter()
+            .map(|_| Histogram::new_with_bounds(1, 60_000_000, 3).expect("static histogram bounds are valid"))
+            .collect();
+        Self { hist, misses: vec![0; STAGES.len()] }
+    }
+
+    pub fn record(&mut self, stage: usize, d: Duration) {
+        let us = (d.as_micros() as u64).clamp(1, 60_000_000);
+        self.hist[stage].saturating_record(us);
+    }
+
+    pub fn record_miss(&mut self, stage: usize) {
+        self.misses[stage] += 1;
+    }
+
+    pub fn summary(&self) -> Vec<StageSummary> {
+        STAGES
+            .iter()
+            .zip(&self.hist)
+            .zip(&self.misses)
+            .map(|((name, h), misses)| StageSummary {
+                stage: name,
+                count: h.len(),
+                p50_ms: h.value_at_quantile(0.5) as f64 / 1e3,
+                p99_ms: h.value_at_quantile(0.99) as f64 / 1e3,
+                max_ms: h.max() as f64 / 1e3,
+                mean_ms: h.mean() / 1e3,
+                budget_misses: *misses,
+            })
+            .collect()
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StageSummary {
+    pub stage: &'static str,
+    pub count: u64,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+    pub mean_ms: f64,
+    pub budget_misses: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_follow_the_recorded_values() {
+        let mut h = StageHistograms::new();
+        let infer = stage_index("infer").unwrap();
+        for ms in 1..=100u64 {
+            h.record(infer, Duration::from_millis(ms));
+        }
+        h.record_miss(infer);
+        let s = &h.summary()[infer];
+        assert_eq!(s.count, 100);
+        assert!((s.p50_ms - 50.0).abs() < 0.1, "{s:?}");
+        assert!((s.p99_ms - 99.0).abs() < 0.1, "{s:?}");
+        assert!((s.max_ms - 100.0).abs() < 0.1, "{s:?}");
+        assert_eq!(s.budget_misses, 1);
+        assert_eq!(h.summary()[0].count, 0);
+    }
+}

@@ -1,0 +1,147 @@
+//! `hpsg-train`: pre-train a Q network and export it to ONNX.
+//!
+//! ```text
+//! hpsg-train pretrain --reward binary --steps 20000 --out runs/x [--seed 1] [--width 8]
+//! hpsg-train pretrain --out runs/x --resume          # continue an interrupted run
+//! hpsg-train export runs/x/checkpoints/step-00020000 --out model.onnx
+//! ```
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use hpsg_models::contract::Provenance;
+use hpsg_train::export::{export_to_file, policy_contract};
+use hpsg_train::reward::reward_by_name;
+use hpsg_train::run::{EnvSpec, RunConfig, Trainer, load_checkpoint_for_export};
+
+#[derive(Parser, Debug)]
+#[command(name = "hpsg-train", version, about = "HPSG stage 1: DQN pre-training and ONNX export")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Pre-train with DQN (paper section III-B) into a run directory.
+    Pretrain {
+        /// Reward: binary, binary-collision, binary-push, distance.
+        #[arg(long, default_value = "binary")]
+        reward: String,
+        /// Env steps in total.
+        #[arg(long, default_value_t = 20_000)]
+        steps: u64,
+        /// Run directory (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of everything random.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Base width of the network (later stages double it).
+        #[arg(long, default_value_t = 8)]
+        width: usize,
+        /// Trunk depth (3x3 convolutions at full width).
+        #[arg(long, default_value_t = 2)]
+        depth: usize,
+        /// Transitions per learning step.
+        #[arg(long, default_value_t = 4)]
+        batch: usize,
+        /// Env steps between checkpoints.
+        #[arg(long, default_value_t = 500)]
+        checkpoint_every: u64,
+        /// Blocks per episode of the synthetic scene.
+        #[arg(long, default_value_t = 10)]
+        blocks: usize,
+        /// Env steps between greedy evaluations (0: never); results in eval.jsonl.
+        #[arg(long, default_value_t = 0)]
+        eval_every: u64,
+        /// Episodes per evaluation.
+        #[arg(long, default_value_t = 10)]
+        eval_episodes: u64,
+        /// Stop after this many steps of this session (resume later with --resume).
+        #[arg(long)]
+        stop_after: Option<u64>,
+        /// Continue the run in --out from its latest checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// Run id written into exports (default: the directory name).
+        #[arg(long)]
+        run_id: Option<String>,
+    },
+    /// Export a checkpoint to an ONNX file meeting the model contract.
+    Export {
+        /// Checkpoint directory (runs/x/checkpoints/step-...).
+        checkpoint: PathBuf,
+        /// Output .onnx file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Pretrain {
+            reward,
+            steps,
+            out,
+            seed,
+            width,
+            depth,
+            batch,
+            checkpoint_every,
+            blocks,
+            eval_every,
+            eval_episodes,
+            stop_after,
+            resume,
+            run_id,
+        } => {
+            let mut trainer = if resume {
+                Trainer::resume(&out).with_context(|| format!("resuming {}", out.display()))?
+            } else {
+                reward_by_name(&reward)?;
+                let id = run_id.unwrap_or_else(|| {
+                    out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned())
+                });
+                let mut cfg = RunConfig::paper(&id, &reward, steps, seed);
+                cfg.net.base_width = width;
+                cfg.net.trunk_depth = depth;
+                cfg.dqn.batch_size = batch;
+                cfg.checkpoint_every = checkpoint_every;
+                cfg.env = EnvSpec::Synthetic { blocks };
+                cfg.eval_every = eval_every;
+                cfg.eval_episodes = eval_episodes;
+                Trainer::create(cfg, &out).with_context(|| format!("creating run {}", out.display()))?
+            };
+            trainer.progress = true;
+            let s = trainer.run(stop_after)?;
+            println!(
+                "{} steps done ({} this session, {:.1} s, {:.2} steps/s); last checkpoint: {}",
+                s.steps_done,
+                s.session_steps,
+                s.wall_s,
+                s.session_steps as f64 / s.wall_s.max(1e-9),
+                s.last_checkpoint.map_or_else(|| "none".to_owned(), |p| p.display().to_string())
+            );
+        }
+        Command::Export { checkpoint, out } => {
+            let (cfg, state, net) = load_checkpoint_for_export(&checkpoint)
+                .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
+            if cfg.geometry != hpsg_train::dqn::Geometry::CELL {
+                bail!("the run used geometry {:?}; the model contract needs 224/320", cfg.geometry);
+            }
+            let provenance = Provenance {
+                run_id: cfg.run_id.clone(),
+                reward_type: reward_by_name(&cfg.reward)?.reward_type(),
+                step: state.step,
+                dataset_hash: "none".to_owned(),
+            };
+            export_to_file(&net, &policy_contract(&cfg.net, provenance), &out)
+                .with_context(|| format!("exporting to {}", out.display()))?;
+            println!("wrote {} (step {}, run {})", out.display(), state.step, cfg.run_id);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,91 @@
+//! End-to-end training on the synthetic scene: the loss decreases, resume is exact, and
+//! the run directory holds what the docs promise.
+
+mod common;
+
+use hpsg_train::net::flat_params;
+use hpsg_train::run::{StepMetrics, Trainer, load_net};
+
+fn metrics(dir: &std::path::Path) -> Vec<StepMetrics> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn short_run_loss_decreases() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(48, 5);
+    cfg.checkpoint_every = 1000;
+    let mut t = Trainer::create(cfg, dir.path()).unwrap();
+    let s = t.run(None).unwrap();
+    assert_eq!(s.steps_done, 48);
+    let losses: Vec<f32> = metrics(dir.path()).iter().filter_map(|m| m.loss).collect();
+    assert!(losses.len() >= 40 && losses.iter().all(|l| l.is_finite()));
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    let (first, last) = (mean(&losses[..10]), mean(&losses[losses.len() - 10..]));
+    eprintln!("loss: first 10 mean {first:.5}, last 10 mean {last:.5}");
+    assert!(last < first, "loss should decrease: first {first}, last {last}");
+    // The final checkpoint exists (the run's last step always checkpoints).
+    assert!(dir.path().join("checkpoints/step-00000048/online.bpk").exists());
+    assert!(std::fs::read(dir.path().join("curves.png")).unwrap().starts_with(b"\x89PNG"));
+}
+
+#[test]
+fn resume_gives_the_same_checkpoint_as_an_uninterrupted_run() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let cfg = common::tiny_config(12, 9);
+    Trainer::create(cfg.clone(), a.path()).unwrap().run(None).unwrap();
+
+    // Interrupted after 6 steps: the checkpoint at 4 survives, steps 4 and 5 are redone.
+    let mut first = Trainer::create(cfg.clone(), b.path()).unwrap();
+    assert_eq!(first.run(Some(6)).unwrap().steps_done, 6);
+    drop(first);
+    let mut resumed = Trainer::resume(b.path()).unwrap();
+    assert_eq!(resumed.state().step, 4);
+    resumed.run(None).unwrap();
+
+    let strip = |v: Vec<StepMetrics>| -> Vec<_> {
+        v.into_iter().map(|m| (m.step, m.episode, m.loss, m.reward, m.success, m.epsilon, m.lr, m.explored)).collect()
+    };
+    let (ma, mb) = (strip(metrics(a.path())), strip(metrics(b.path())));
+    for (x, y) in ma.iter().zip(&mb) {
+        assert_eq!(x, y, "metrics diverge");
+    }
+    assert_eq!(ma.len(), mb.len());
+    let evals = |d: &std::path::Path| std::fs::read_to_string(d.join("eval.jsonl")).unwrap();
+    assert_eq!(evals(a.path()), evals(b.path()), "evaluations differ");
+    assert_eq!(evals(a.path()).lines().count(), 2, "evaluations at steps 6 and 12");
+    let ck = "checkpoints/step-00000012";
+    for f in ["state.json", "replay.bin"] {
+        let same =
+            std::fs::read(a.path().join(ck).join(f)).unwrap() == std::fs::read(b.path().join(ck).join(f)).unwrap();
+        assert!(same, "{f} differs");
+    }
+    let dev = burn::tensor::Device::flex();
+    for f in ["online.bpk", "target.bpk"] {
+        let na = load_net(&cfg.net, &a.path().join(ck).join(f), &dev).unwrap();
+        let nb = load_net(&cfg.net, &b.path().join(ck).join(f), &dev).unwrap();
+        assert!(flat_params(&na) == flat_params(&nb), "{f} weights differ");
+    }
+}
+
+#[test]
+fn every_reward_trains_and_bad_configs_are_refused() {
+    for reward in hpsg_train::reward::REWARD_NAMES {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = common::tiny_config(6, 1);
+        cfg.reward = reward.to_owned();
+        Trainer::create(cfg, dir.path()).unwrap().run(None).unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(6, 1);
+    cfg.reward = "nope".into();
+    assert!(Trainer::create(cfg, dir.path()).is_err());
+    let cfg = common::tiny_config(2, 1);
+    Trainer::create(cfg.clone(), dir.path()).unwrap();
+    assert!(Trainer::create(cfg, dir.path()).is_err(), "refuses to overwrite a run");
+    assert!(Trainer::resume(&dir.path().join("missing")).is_err());
+}

@@ -1,0 +1,658 @@
+//! The training environment: reset with a seed, observe an RGB-D frame, execute a grasp,
+//! get the outcome record — in-process, no IPC. The same grasp primitive as on the real
+//! cell (`hpsg_hal::devices::run_grasp_primitive`) drives the simulated arm and gripper;
+//! this module adds the ground truth that only a simulator has.
+//!
+//! # Ground truth, per attempt
+//!
+//! * **success**: at the moment the primitive starts releasing over the drop-off, an object
+//!   is within [`CARRY_RADIUS_M`] of the TCP and at least [`CARRY_MIN_Z_M`] above the table:
+//!   it was lifted and carried. (The gripper's own verdict, `gOBJ = 2` at the drop-off, is in
+//!   the record's `report` for comparison.)
+//! * **collision**: during the descent, a gripper geom touched an object or the table while
+//!   the TCP was still more than 3 mm above the target height (`world::Monitor`).
+//! * **scene change**: an object in the scene before the attempt moved more than
+//!   [`SceneChange::position_m`] or turned more than [`SceneChange::rotation_rad`], or left
+//!   the scene. Feeds the stuck rule and the push reward.
+//! * After the attempt, objects in the drop-off bin and objects outside the workspace
+//!   (pushed out, fallen off) are removed from the scene; **all cleared** = no object left.
+//!
+//! # Episode rules (paper §IV)
+//!
+//! At most [`EpisodeRules::max_attempts`] (30) attempts; "stuck" after
+//! [`EpisodeRules::stuck_after`] (10) consecutive attempts without a scene change; "cleared"
+//! when the workspace is empty. [`SimEnv::execute_grasp`] refuses to run once the episode is
+//! over.
+//!
+//! # Snapshots
+//!
+//! [`SimEnv::snapshot`] / [`SimEnv::restore`] save and restore physics, controllers and the
+//! episode counters, so several candidate grasps can be tried from one state (preference
+//! collection). A snapshot is valid until the next [`SimEnv::reset`].
+//!
+//! # Threads
+//!
+//! `SimEnv` owns a [`SimCamera`] (an EGL context) once [`SimEnv::observe`] was called, which
+//! makes it `!Send`: create one environment per worker thread.
+
+use crate::camera::{CameraOptions, SimCamera};
+use crate::cell::{CellConfig, SimCell, Snapshot};
+use crate::error::{SimError, SimResult};
+use crate::objects::{Scenario, random_quat, sample_objects};
+use crate::world::ContactEvent;
+use hpsg_hal::devices::{
+    Arm, GraspAttemptRecord, GraspCommand, GraspObserver, GraspPhase, GraspPrimitiveConfig, MotionLimits, MoveOptions,
+    OutcomeSource, run_grasp_primitive,
+};
+use hpsg_hal::frame::RgbdFrame;
+use hpsg_hal::geometry::{UrPose, top_down};
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+mod external;
+pub use external::ExternalAttempt;
+
+/// An object this close to the TCP (m) at release time was carried.
+pub const CARRY_RADIUS_M: f64 = 0.10;
+/// ... and at least this high above the table (m).
+pub const CARRY_MIN_Z_M: f64 = 0.04;
+
+/// The episode rules.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeRules {
+    pub max_attempts: u32,
+    pub stuck_after: u32,
+}
+
+impl Default for EpisodeRules {
+    fn default() -> Self {
+        Self { max_attempts: 30, stuck_after: 10 }
+    }
+}
+
+/// Thresholds of the scene-change ground truth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneChange {
+    pub position_m: f64,
+    pub rotation_rad: f64,
+}
+
+impl Default for SceneChange {
+    fn default() -> Self {
+        Self { position_m: 0.01, rotation_rad: 10f64.to_radians() }
+    }
+}
+
+/// How objects are dropped at reset (VPG's recipe).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DropConfig {
+    /// Drop height of the object's centre above the table (m).
+    pub height_m: f64,
+    /// Drop positions keep this distance from the workspace border (m).
+    pub margin_m: f64,
+    /// Simulated time between two drops (s), and after the last one.
+    pub interval_s: f64,
+    pub settle_s: f64,
+    /// Objects that land outside the workspace are dropped again up to this many times.
+    pub retries: u32,
+}
+
+impl Default for DropConfig {
+    fn default() -> Self {
+        Self { height_m: 0.15, margin_m: 0.06, interval_s: 0.25, settle_s: 0.75, retries: 3 }
+    }
+}
+
+/// Everything about an environment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    pub cell: CellConfig,
+    pub scenario: Scenario,
+    pub primitive: GraspPrimitiveConfig,
+    pub rules: EpisodeRules,
+    pub scene_change: SceneChange,
+    pub drop: DropConfig,
+    /// Depth scale and checksum of observed frames.
+    #[serde(skip)]
+    pub camera: CameraOptions,
+    /// Pin glibc's mmap threshold at 128 KiB for the whole process (see
+    /// [`pin_malloc_mmap_threshold`]); on by default.
+    pub pin_mmap_threshold: bool,
+}
+
+/// Pin glibc malloc's mmap threshold (process-wide, once).
+///
+/// Every [`SimEnv::reset`] compiles a new MuJoCo model (the blocks' geometry changes), i.e.
+/// frees and allocates a few MB of large blocks. glibc raises its mmap threshold
+/// dynamically after such frees, after which the large blocks come from the heap and
+/// fragment it: resident memory then creeps up by ~0.3 MB per reset (measured: +40 MB over
+/// 1,000 attempts). With a fixed threshold they are always mmap'ed and returned on free,
+/// and memory stays flat. No effect on other C libraries.
+pub fn pin_malloc_mmap_threshold() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        // SAFETY: mallopt only changes allocator tuning; it is thread-safe in glibc.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 128 * 1024);
+        }
+    });
+}
+
+/// The primitive's motion settings in the twin: home out of view, drop-off over the bin.
+pub fn default_primitive(cell: &CellConfig) -> GraspPrimitiveConfig {
+    let b = &cell.scene.dropoff;
+    GraspPrimitiveConfig {
+        home: cell.home,
+        dropoff: UrPose::from_isometry(&top_down(Vector3::new(b.centre_m[0], b.centre_m[1], 0.22), 0.0)),
+        pre_grasp_height_m: 0.12,
+        lift_z_m: 0.25,
+        transit: MotionLimits::TRANSIT,
+        fine: MotionLimits::FINE,
+        lift: MotionLimits::LIFT,
+        descent_stop_force_n: Some(25.0),
+        close_speed: 1.0,
+        close_force: 1.0,
+        open_speed: 1.0,
+        open_force: 0.5,
+    }
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        let cell = CellConfig::default();
+        let primitive = default_primitive(&cell);
+        Self {
+            cell,
+            scenario: Scenario::Blocks10,
+            primitive,
+            rules: EpisodeRules::default(),
+            scene_change: SceneChange::default(),
+            drop: DropConfig::default(),
+            camera: CameraOptions::default(),
+            pin_mmap_threshold: true,
+        }
+    }
+}
+
+/// Where an episode stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeStatus {
+    Running,
+    /// Every object removed from the workspace (completion).
+    Cleared,
+    /// `max_attempts` reached.
+    AttemptLimit,
+    /// `stuck_after` attempts in a row without a scene change.
+    Stuck,
+}
+
+impl EpisodeStatus {
+    pub fn is_over(self) -> bool {
+        self != EpisodeStatus::Running
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            EpisodeStatus::Running => "running",
+            EpisodeStatus::Cleared => "cleared",
+            EpisodeStatus::AttemptLimit => "attempt limit",
+            EpisodeStatus::Stuck => "stuck",
+        }
+    }
+}
+
+/// Episode counters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Episode {
+    pub seed: u64,
+    pub scenario: Scenario,
+    pub objects_at_start: usize,
+    pub attempts: u32,
+    pub successes: u32,
+    pub collisions: u32,
+    /// Consecutive attempts without a scene change.
+    pub unchanged_streak: u32,
+    pub status: EpisodeStatus,
+}
+
+/// One attempt in the twin: the shared record plus what only the simulator knows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimAttempt {
+    pub record: GraspAttemptRecord,
+    /// Objects carried to the drop-off.
+    pub carried: Vec<String>,
+    /// Objects that left the workspace without being carried (pushed out, fell off).
+    pub lost: Vec<String>,
+    /// First gripper contact during the descent (collision or not).
+    pub first_descent_contact: Option<ContactEvent>,
+    /// The contact that made it a collision.
+    pub collision_contact: Option<ContactEvent>,
+    pub objects_remaining: usize,
+    pub episode: EpisodeStatus,
+    /// Simulated seconds the attempt took (including post-attempt settling).
+    pub sim_time_s: f64,
+    /// Wall-clock seconds.
+    pub wall_time_s: f64,
+    pub physics_steps: u64,
+}
+
+/// A saved environment state (physics, controllers, episode counters).
+#[derive(Debug, Clone)]
+pub struct EnvSnapshot {
+    cell: Snapshot,
+    episode: Episode,
+}
+
+impl EnvSnapshot {
+    /// The episode counters at the snapshot.
+    pub fn episode(&self) -> &Episode {
+        &self.episode
+    }
+}
+
+/// The training environment (see the module docs).
+pub struct SimEnv {
+    cell: SimCell,
+    camera: Option<SimCamera>,
+    config: EnvConfig,
+    episode: Episode,
+}
+
+impl std::fmt::Debug for SimEnv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimEnv").field("episode", &self.episode).finish_non_exhaustive()
+    }
+}
+
+/// Records ground truth at phase boundaries of the primitive.
+struct GroundTruth {
+    cell: SimCell,
+    target_z: f64,
+    carried_phase_seen: bool,
+    carried: Vec<usize>,
+}
+
+impl GraspObserver for GroundTruth {
+    fn phase_started(&mut self, phase: GraspPhase) {
+        let mut w = self.cell.lock();
+        if phase == GraspPhase::Descend {
+            w.monitor.descent_target_z = self.target_z;
+            w.monitor.first_descent_contact = None;
+            w.monitor.descent_collision = None;
+        }
+        if phase == GraspPhase::Carry {
+            self.carried_phase_seen = true;
+        }
+        if phase == GraspPhase::Release && self.carried_phase_seen {
+            let tcp = w.tcp_pose().translation.vector;
+            self.carried = (0..w.objects.len())
+                .filter(|&i| !w.parked[i])
+                .filter(|&i| {
+                    let (p, _) = w.object_pose(i);
+                    (Vector3::from(p) - tcp).norm() < CARRY_RADIUS_M && p[2] > CARRY_MIN_Z_M
+                })
+                .collect();
+        }
+        w.monitor.phase = Some(phase);
+    }
+
+    fn finished(&mut self) {
+        self.cell.lock().monitor.phase = None;
+    }
+}
+
+impl SimEnv {
+    /// Build the cell; the first [`SimEnv::reset`] fills it.
+    pub fn new(config: EnvConfig) -> SimResult<Self> {
+        config.scenario.object_count()?;
+        config.primitive.validate()?;
+        if config.pin_mmap_threshold {
+            pin_malloc_mmap_threshold();
+        }
+        let cell = SimCell::new(config.cell.clone())?;
+        let episode = Episode {
+            seed: 0,
+            scenario: config.scenario,
+            objects_at_start: 0,
+            attempts: 0,
+            successes: 0,
+            collisions: 0,
+            unchanged_streak: 0,
+            status: EpisodeStatus::Cleared,
+        };
+        Ok(Self { cell, camera: None, config, episode })
+    }
+
+    /// The cell (for device-level access: `cell().arm()`, `cell().gripper()`).
+    pub fn cell(&self) -> &SimCell {
+        &self.cell
+    }
+
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    pub fn episode(&self) -> &Episode {
+        &self.episode
+    }
+
+    /// New episode: rebuild the scene with the scenario's objects drawn from `seed` and drop
+    /// them into the workspace. The same seed gives the same scene.
+    pub fn reset(&mut self, seed: u64) -> SimResult<()> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let objects = sample_objects(self.config.scenario, &mut rng)?;
+        let n = objects.len();
+        self.cell.load_objects(objects)?;
+        let d = self.config.drop;
+        let ws = self.config.cell.scene.workspace;
+        let dt = crate::scene::TIMESTEP_S;
+        let mut pending: Vec<usize> = (0..n).collect();
+        for _round in 0..=d.retries {
+            for &i in &pending {
+                let x = rng.gen_range(ws.x_m[0] + d.margin_m..ws.x_m[1] - d.margin_m);
+                let y = rng.gen_range(ws.y_m[0] + d.margin_m..ws.y_m[1] - d.margin_m);
+                self.cell.place_object(i, [x, y, d.height_m], random_quat(&mut rng))?;
+                self.cell.step((d.interval_s / dt).round() as usize);
+            }
+            self.cell.step((d.settle_s / dt).round() as usize);
+            let objects = self.cell.objects();
+            pending.retain(|&i| {
+                let p = objects[i].position;
+                !(ws.contains(p[0], p[1], 0.0) && p[2] > -0.01)
+            });
+            if pending.is_empty() {
+                break;
+            }
+        }
+        for &i in &pending {
+            tracing::debug!(object = i, "object did not land in the workspace; removed");
+            self.cell.remove_object(i)?;
+        }
+        self.episode = Episode {
+            seed,
+            scenario: self.config.scenario,
+            objects_at_start: n - pending.len(),
+            attempts: 0,
+            successes: 0,
+            collisions: 0,
+            unchanged_streak: 0,
+            status: EpisodeStatus::Running,
+        };
+        Ok(())
+    }
+
+    /// New episode with exactly these objects at these poses (position, quaternion w x y z),
+    /// at rest: scripted tests and hand-made scenes. The episode's seed is 0.
+    pub fn reset_with(
+        &mut self,
+        objects: Vec<crate::objects::ObjectSpec>,
+        poses: &[([f64; 3], [f64; 4])],
+    ) -> SimResult<()> {
+        if objects.len() != poses.len() {
+            return Err(SimError::InvalidConfig(format!("{} objects but {} poses", objects.len(), poses.len())));
+        }
+        let n = objects.len();
+        self.cell.load_objects(objects)?;
+        for (i, (p, q)) in poses.iter().enumerate() {
+            self.cell.place_object(i, *p, *q)?;
+        }
+        self.cell.step((self.config.drop.settle_s / crate::scene::TIMESTEP_S).round() as usize);
+        self.episode = Episode {
+            seed: 0,
+            scenario: Scenario::Blocks(n.max(1) as u32),
+            objects_at_start: n,
+            attempts: 0,
+            successes: 0,
+            collisions: 0,
+            unchanged_streak: 0,
+            status: if n == 0 { EpisodeStatus::Cleared } else { EpisodeStatus::Running },
+        };
+        Ok(())
+    }
+
+    fn camera(&mut self) -> SimResult<&mut SimCamera> {
+        if self.camera.is_none() {
+            self.camera = Some(SimCamera::new(&self.cell, self.config.camera)?);
+        }
+        self.camera.as_mut().ok_or_else(|| SimError::Render("camera missing".into()))
+    }
+
+    /// Render the top RGB-D camera into `frame` (sequence untouched; the rest of the header
+    /// is set).
+    pub fn observe(&mut self, frame: &mut RgbdFrame) -> SimResult<()> {
+        self.camera()?.capture(frame)
+    }
+
+    /// The front view for humans: `(width, height, rgb)`.
+    pub fn front_view(&mut self) -> SimResult<(u32, u32, Vec<u8>)> {
+        self.camera()?.capture_front()
+    }
+
+    /// Save the front view as PNG.
+    pub fn save_front_png(&mut self, path: &std::path::Path) -> SimResult<()> {
+        self.camera()?.save_front_png(path)
+    }
+
+    /// Direct access to the camera (metric depth, custom captures).
+    pub fn camera_mut(&mut self) -> SimResult<&mut SimCamera> {
+        self.camera()
+    }
+
+    /// Objects still in the workspace.
+    pub fn objects_remaining(&self) -> usize {
+        self.cell.objects().iter().filter(|o| o.in_scene).count()
+    }
+
+    /// A scripted policy with ground-truth poses (demos, soak tests, sanity baselines): the
+    /// block farthest from its neighbours, grasped at its centre (5 mm below, never below
+    /// 12 mm), closing across parallel faces (see the code). `None` when the workspace is
+    /// empty. Not a good policy in clutter: it ignores neighbours within the finger stroke.
+    pub fn oracle_grasp(&self) -> Option<GraspCommand> {
+        let objects = self.cell.objects();
+        let specs = self.cell.object_specs();
+        let live: Vec<usize> = (0..objects.len()).filter(|&i| objects[i].in_scene).collect();
+        let clearance = |i: usize| {
+            live.iter()
+                .filter(|&&j| j != i)
+                .map(|&j| {
+                    let (a, b) = (objects[i].position, objects[j].position);
+                    (a[0] - b[0]).hypot(a[1] - b[1])
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let best = *live.iter().max_by(|&&a, &&b| clearance(a).total_cmp(&clearance(b)))?;
+        let o = &objects[best];
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(o.quat[0], o.quat[1], o.quat[2], o.quat[3]));
+        // Close across parallel flat faces: a prism's or cylinder's end caps (body z) when
+        // it lies on its side and is short enough, else the narrowest horizontal axis.
+        let spec = &specs[best];
+        let axes = [q * Vector3::x(), q * Vector3::y(), q * Vector3::z()];
+        let extent = |k: usize| match (spec.shape, k) {
+            (crate::objects::BlockShape::Cube | crate::objects::BlockShape::Brick, k) => spec.dims[k],
+            (_, 2) => spec.dims[2],
+            _ => 2.0 * spec.dims[0],
+        };
+        let caps_first = !matches!(spec.shape, crate::objects::BlockShape::Cube | crate::objects::BlockShape::Brick);
+        let horizontal = |k: usize| axes[k].z.abs() < 0.5 && extent(k) < 0.075;
+        let pick = if caps_first && horizontal(2) {
+            2
+        } else {
+            (0..3).filter(|&k| horizontal(k)).min_by(|&a, &b| extent(a).total_cmp(&extent(b))).unwrap_or(0)
+        };
+        let axis = axes[pick];
+        let z = (o.position[2] - 0.005).max(0.012);
+        GraspCommand::new(o.position[0], o.position[1], z, axis.y.atan2(axis.x)).ok()
+    }
+
+    /// Save the state (see the module docs).
+    pub fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot { cell: self.cell.snapshot(), episode: self.episode.clone() }
+    }
+
+    /// Restore a state saved since the last reset.
+    pub fn restore(&mut self, snapshot: &EnvSnapshot) -> SimResult<()> {
+        self.cell.restore(&snapshot.cell)?;
+        self.episode = snapshot.episode.clone();
+        Ok(())
+    }
+
+    /// Run the grasp primitive for `command` and return the attempt's record.
+    pub fn execute_grasp(&mut self, command: &GraspCommand) -> SimResult<SimAttempt> {
+        if self.episode.status.is_over() {
+            return Err(SimError::EpisodeOver(self.episode.status.name()));
+        }
+        command.validate()?;
+        let wall0 = Instant::now();
+        let (t0, steps0) = {
+            let w = self.cell.lock();
+            (w.time(), w.steps)
+        };
+        let before = self.cell.objects();
+        let mut arm = self.cell.arm();
+        let mut gripper = self.cell.gripper();
+        let mut truth = GroundTruth {
+            cell: self.cell.clone(),
+            target_z: command.z,
+            carried_phase_seen: false,
+            carried: Vec::new(),
+        };
+        let report = run_grasp_primitive(&mut arm, &mut gripper, command, &self.config.primitive, &mut truth)?;
+        if report.fault.is_some() {
+            tracing::debug!(fault = ?report.fault, "grasp primitive ended early");
+        }
+        self.recover_home()?;
+        // Let released or pushed objects come to rest before judging the scene.
+        self.cell.step(150);
+        self.judge_attempt(&before, &truth.carried, report, wall0, t0, steps0)
+    }
+
+    /// The ground-truth verdict on an attempt (shared by [`Self::execute_grasp`] and
+    /// external attempts): what was carried, lost, changed, and the episode rules.
+    fn judge_attempt(
+        &mut self,
+        before: &[crate::cell::ObjectState],
+        carried_ids: &[usize],
+        report: hpsg_hal::devices::GraspReport,
+        wall0: Instant,
+        t0: f64,
+        steps0: u64,
+    ) -> SimResult<SimAttempt> {
+        let (first_contact, collision_contact) = {
+            let w = self.cell.lock();
+            (w.monitor.first_descent_contact.clone(), w.monitor.descent_collision.clone())
+        };
+        let ws = self.config.cell.scene.workspace;
+        let bin = self.config.cell.scene.dropoff;
+        let after = self.cell.objects();
+        let mut carried = Vec::new();
+        let mut lost = Vec::new();
+        for (i, o) in after.iter().enumerate() {
+            if !o.in_scene {
+                continue;
+            }
+            let was_carried = carried_ids.contains(&i);
+            let in_bin = bin.contains(&o.position);
+            let in_workspace = ws.contains(o.position[0], o.position[1], 0.0) && o.position[2] > -0.02;
+            if was_carried || in_bin {
+                carried.push(o.name.clone());
+                self.cell.remove_object(i)?;
+            } else if !in_workspace {
+                lost.push(o.name.clone());
+                self.cell.remove_object(i)?;
+            }
+        }
+        let sc = self.config.scene_change;
+        let scene_changed = before.iter().zip(&after).any(|(b, a)| {
+            if !b.in_scene {
+                return false;
+            }
+            let moved = (Vector3::from(a.position) - Vector3::from(b.position)).norm() > sc.position_m;
+            let qa =
+                UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(a.quat[0], a.quat[1], a.quat[2], a.quat[3]));
+            let qb =
+                UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(b.quat[0], b.quat[1], b.quat[2], b.quat[3]));
+            moved || qa.angle_to(&qb) > sc.rotation_rad
+        }) || !carried.is_empty()
+            || !lost.is_empty();
+        let success = !carried_ids.is_empty();
+        let collision = collision_contact.is_some();
+        let remaining = self.objects_remaining();
+
+        let e = &mut self.episode;
+        e.attempts += 1;
+        e.successes += success as u32;
+        e.collisions += collision as u32;
+        e.unchanged_streak = if scene_changed { 0 } else { e.unchanged_streak + 1 };
+        let rules = self.config.rules;
+        e.status = if remaining == 0 {
+            EpisodeStatus::Cleared
+        } else if e.attempts >= rules.max_attempts {
+            EpisodeStatus::AttemptLimit
+        } else if e.unchanged_streak >= rules.stuck_after {
+            EpisodeStatus::Stuck
+        } else {
+            EpisodeStatus::Running
+        };
+        let (t1, steps1) = {
+            let w = self.cell.lock();
+            (w.time(), w.steps)
+        };
+        Ok(SimAttempt {
+            record: GraspAttemptRecord {
+                attempt: e.attempts,
+                command: report.command,
+                success,
+                collision,
+                scene_changed: Some(scene_changed),
+                source: OutcomeSource::GroundTruth,
+                report,
+            },
+            carried,
+            lost,
+            first_descent_contact: first_contact,
+            collision_contact,
+            objects_remaining: remaining,
+            episode: e.status,
+            sim_time_s: t1 - t0,
+            wall_time_s: wall0.elapsed().as_secs_f64(),
+            physics_steps: steps1 - steps0,
+        })
+    }
+
+    /// After a fault: clear a protective stop and bring the arm home by its own motion; if
+    /// even that fails (e.g. wedged against an object), put it home directly — a sim-only
+    /// recovery so training continues (the real cell would wait for an operator).
+    fn recover_home(&mut self) -> SimResult<()> {
+        let mut arm = self.cell.arm();
+        let home = self.config.primitive.home;
+        let state = arm.state()?;
+        let far = (0..6).any(|j| (state.joints[j] - home[j]).abs() > 0.01);
+        if state.protective_stop.is_none() && !far {
+            return Ok(());
+        }
+        arm.clear_protective_stop()?;
+        let mut up = state.base_from_tcp;
+        up.translation.z = (up.translation.z + 0.1).max(self.config.primitive.lift_z_m);
+        let transit = MoveOptions::new(self.config.primitive.transit);
+        let moved = arm
+            .move_tcp(&up, hpsg_hal::devices::PathKind::Linear, &MoveOptions::new(self.config.primitive.fine))
+            .and_then(|_| arm.move_joints(&home, &transit));
+        if let Err(e) = moved {
+            tracing::warn!(error = %e, "arm could not move home after a fault; placing it home");
+            arm.clear_protective_stop()?;
+            self.cell.teleport_arm(&home)?;
+        }
+        let mut gripper = self.cell.gripper();
+        use hpsg_hal::devices::Gripper as _;
+        gripper.open(1.0, 0.5)?;
+        Ok(())
+    }
+}

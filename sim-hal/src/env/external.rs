@@ -1,0 +1,82 @@
+//! Attempts driven from outside the twin: the controller runs the grasp primitive itself,
+//! over the device link, exactly as on the real cell (`hpsg sim serve`). The twin only
+//! watches: [`SimEnv::begin_external_attempt`] snapshots the scene and arms the
+//! ground-truth observer, [`ExternalAttempt::phase`] receives the primitive's phases, and
+//! [`SimEnv::end_external_attempt`] judges the outcome with the same rules as
+//! [`SimEnv::execute_grasp`].
+
+use super::*;
+use crate::cell::ObjectState;
+use hpsg_hal::devices::GraspReport;
+
+/// An attempt in progress, driven by an external controller.
+pub struct ExternalAttempt {
+    truth: GroundTruth,
+    before: Vec<ObjectState>,
+    command: GraspCommand,
+    wall0: Instant,
+    t0: f64,
+    steps0: u64,
+}
+
+impl std::fmt::Debug for ExternalAttempt {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ExternalAttempt").field("command", &self.command).finish_non_exhaustive()
+    }
+}
+
+impl ExternalAttempt {
+    /// The controller's primitive entered `phase`.
+    pub fn phase(&mut self, phase: GraspPhase) {
+        self.truth.phase_started(phase);
+    }
+}
+
+impl SimEnv {
+    /// Start watching an attempt at `command` that someone else executes.
+    pub fn begin_external_attempt(&mut self, command: &GraspCommand) -> SimResult<ExternalAttempt> {
+        if self.episode.status.is_over() {
+            return Err(SimError::EpisodeOver(self.episode.status.name()));
+        }
+        command.validate()?;
+        let (t0, steps0) = {
+            let w = self.cell.lock();
+            (w.time(), w.steps)
+        };
+        Ok(ExternalAttempt {
+            truth: GroundTruth {
+                cell: self.cell.clone(),
+                target_z: command.z,
+                carried_phase_seen: false,
+                carried: Vec::new(),
+            },
+            before: self.cell.objects(),
+            command: command.canonical(),
+            wall0: Instant::now(),
+            t0,
+            steps0,
+        })
+    }
+
+    /// Judge an external attempt after the controller's primitive has finished (the arm is
+    /// home). `report` is what the controller's devices saw, if it sent it.
+    pub fn end_external_attempt(
+        &mut self,
+        mut attempt: ExternalAttempt,
+        report: Option<GraspReport>,
+    ) -> SimResult<SimAttempt> {
+        attempt.truth.finished();
+        // Let released or pushed objects come to rest before judging the scene.
+        self.cell.step(150);
+        let report = report.unwrap_or(GraspReport {
+            command: attempt.command,
+            descent: None,
+            object_detected_after_close: false,
+            object_detected_after_lift: false,
+            object_held_at_dropoff: false,
+            durations: Default::default(),
+            fault: None,
+        });
+        self.judge_attempt(&attempt.before, &attempt.truth.carried, report, attempt.wall0, attempt.t0, attempt.steps0)
+    }
+}

@@ -1,0 +1,631 @@
+//! The physics world: the compiled model, its data, the arm's and gripper's low-level
+//! controllers, and the ground-truth contact monitor. One [`World`] sits behind the mutex
+//! that [`crate::SimCell`], the device handles and the camera share.
+//!
+//! Every physics step runs, in this order: the arm servo set-points (+ velocity
+//! feed-forward) and the gripper's force-limited set-point go into `ctrl`; `mj_step`; then
+//! the contacts of that step are scanned once for the external force on the robot (contact
+//! guard, protective stop) and for gripper contacts (collision ground truth), and the
+//! gripper's `gOBJ` state machine is updated from the finger motion.
+
+use crate::error::SimError;
+use crate::objects::ObjectSpec;
+use crate::scene::{self, ARM_JOINTS, DriveMode, GRIPPER_KP, GRIPPER_MAX_TORQUE, SERVO_KP, SERVO_KV, SceneConfig};
+use hpsg_hal::devices::{ActivationStatus, GraspPhase, ObjectDetection, ProtectiveStop, ProtectiveStopCause};
+use hpsg_hal::geometry::{Isometry3, Pose, pose_distance};
+use hpsg_hal::kinematics::{Joints, UrParams};
+use mujoco_rs::prelude::*;
+use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// `finger_joint` travel: 0 open .. 0.8 rad closed.
+pub const FINGER_CLOSED_RAD: f64 = 0.8;
+/// 2F-85 finger speed range (full stroke 85 mm at 20..150 mm/s) as rad/s of `finger_joint`.
+const FINGER_SPEED_MIN: f64 = FINGER_CLOSED_RAD * 20.0 / 85.0;
+const FINGER_SPEED_MAX: f64 = FINGER_CLOSED_RAD * 150.0 / 85.0;
+/// Torque range of the software force limit (N m at `finger_joint`) for force 0..1. At the
+/// maximum the pads squeeze a block with ~60 N in total.
+const FINGER_TORQUE_MIN: f64 = 1.0;
+/// "At the requested position" tolerance (rad, ~1.5 % of the stroke).
+const FINGER_AT_TOL: f64 = 0.012;
+/// The fingers count as stopped below this speed (rad/s) ...
+const FINGER_STALL_SPEED: f64 = 0.03;
+/// ... for this long (s) while short of the set-point: contact.
+const FINGER_STALL_TIME: f64 = 0.04;
+/// Activation takes this long in the twin (the real gripper opens and closes once).
+const ACTIVATION_TIME_S: f64 = 0.3;
+
+/// Model element ids the twin uses every step (looked up once by name).
+#[derive(Debug, Clone)]
+pub(crate) struct Ids {
+    /// The six arm joints and their servos ([`DriveMode::Arm`]).
+    pub arm: Option<ArmIds>,
+    /// The mocap target and the welded hand's free joint ([`DriveMode::Mocap`]).
+    pub mocap: Option<MocapIds>,
+    pub finger_qpos: usize,
+    pub finger_dof: usize,
+    pub gripper_act: usize,
+    pub flange_body: usize,
+    pub tcp_site: usize,
+    pub top_cam: usize,
+    pub front_cam: usize,
+    pub table_geom: usize,
+    /// Per geom: part of the robot (arm or gripper).
+    pub robot_geom: Vec<bool>,
+    /// Per geom: part of the gripper.
+    pub gripper_geom: Vec<bool>,
+    /// Per geom: index of the object it belongs to.
+    pub geom_object: Vec<Option<usize>>,
+    pub objects: Vec<ObjectIds>,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ArmIds {
+    pub qpos: [usize; 6],
+    pub dof: [usize; 6],
+    pub act: [usize; 6],
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct MocapIds {
+    pub mocap: usize,
+    pub hand_qpos: usize,
+    pub hand_dof: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ObjectIds {
+    pub qpos: usize,
+    pub dof: usize,
+}
+
+fn lookup(model: &MjModel, kind: MjtObjBase, kind_name: &'static str, name: &str) -> Result<usize, SimError> {
+    model.name_to_id(kind, name).ok_or_else(|| SimError::MissingElement { kind: kind_name, name: name.into() })
+}
+
+impl Ids {
+    fn new(model: &MjModel, objects: &[ObjectSpec], drive: DriveMode) -> Result<Self, SimError> {
+        let joint = |n: &str| lookup(model, MjtObjBase::mjOBJ_JOINT, "joint", n);
+        let body = |n: &str| lookup(model, MjtObjBase::mjOBJ_BODY, "body", n);
+        let (arm, mocap, robot_root) = match drive {
+            DriveMode::Arm => {
+                let mut ids = ArmIds { qpos: [0; 6], dof: [0; 6], act: [0; 6] };
+                for (j, name) in ARM_JOINTS.iter().enumerate() {
+                    let id = joint(name)?;
+                    ids.qpos[j] = model.jnt_qposadr()[id] as usize;
+                    ids.dof[j] = model.jnt_dofadr()[id] as usize;
+                    ids.act[j] = lookup(model, MjtObjBase::mjOBJ_ACTUATOR, "actuator", &format!("servo_j{}", j + 1))?;
+                }
+                (Some(ids), None, body("base")?)
+            }
+            DriveMode::Mocap => {
+                let target = body("flange_target")?;
+                let mocap = model.body_mocapid()[target];
+                let free = joint("hand_free")?;
+                let ids = MocapIds {
+                    mocap: usize::try_from(mocap)
+                        .map_err(|_| SimError::MissingElement { kind: "mocap body", name: "flange_target".into() })?,
+                    hand_qpos: model.jnt_qposadr()[free] as usize,
+                    hand_dof: model.jnt_dofadr()[free] as usize,
+                };
+                (None, Some(ids), body("right_hand")?)
+            }
+        };
+        let finger = joint("finger_joint")?;
+        let base = robot_root;
+        let adapter = body("robotiq_85_adapter_link")?;
+        let parent = model.body_parentid();
+        let in_subtree = |mut b: usize, root: usize| loop {
+            if b == root {
+                return true;
+            }
+            if b == 0 {
+                return false;
+            }
+            b = parent[b] as usize;
+        };
+        let geom_body = model.geom_bodyid();
+        let ngeom = geom_body.len();
+        let robot_geom: Vec<bool> = (0..ngeom).map(|g| in_subtree(geom_body[g] as usize, base)).collect();
+        let gripper_geom: Vec<bool> = (0..ngeom).map(|g| in_subtree(geom_body[g] as usize, adapter)).collect();
+        let mut object_ids = Vec::with_capacity(objects.len());
+        let mut geom_object = vec![None; ngeom];
+        for (i, o) in objects.iter().enumerate() {
+            let b = body(&o.name)?;
+            let j = joint(&format!("{}_free", o.name))?;
+            object_ids.push(ObjectIds { qpos: model.jnt_qposadr()[j] as usize, dof: model.jnt_dofadr()[j] as usize });
+            for (g, slot) in geom_object.iter_mut().enumerate() {
+                if geom_body[g] as usize == b {
+                    *slot = Some(i);
+                }
+            }
+        }
+        Ok(Self {
+            arm,
+            mocap,
+            finger_qpos: model.jnt_qposadr()[finger] as usize,
+            finger_dof: model.jnt_dofadr()[finger] as usize,
+            gripper_act: lookup(model, MjtObjBase::mjOBJ_ACTUATOR, "actuator", "gripper")?,
+            flange_body: body("right_hand")?,
+            tcp_site: lookup(model, MjtObjBase::mjOBJ_SITE, "site", "tcp")?,
+            top_cam: lookup(model, MjtObjBase::mjOBJ_CAMERA, "camera", "top")?,
+            front_cam: lookup(model, MjtObjBase::mjOBJ_CAMERA, "camera", "front")?,
+            table_geom: lookup(model, MjtObjBase::mjOBJ_GEOM, "geom", "table")?,
+            robot_geom,
+            gripper_geom,
+            geom_object,
+            objects: object_ids,
+        })
+    }
+}
+
+/// The arm's servo set-point state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct ArmServo {
+    pub setpoint: Joints,
+    pub setpoint_vel: Joints,
+    pub stop: Option<ProtectiveStop>,
+}
+
+/// The 2F-85 twin's controller: ramped, force-limited set-point + `gOBJ` state machine.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct GripperServo {
+    pub activation: ActivationStatus,
+    pub activation_done_at: f64,
+    /// Requested position as a fraction (0 open .. 1 closed).
+    pub requested: f64,
+    /// Target `finger_joint` angle and the ramped set-point towards it.
+    pub target: f64,
+    pub setpoint: f64,
+    pub speed_rad_s: f64,
+    pub max_torque: f64,
+    pub object: ObjectDetection,
+    /// Direction of the current motion (true: closing).
+    pub closing: bool,
+    pub stalled_for: f64,
+}
+
+impl GripperServo {
+    fn new() -> Self {
+        Self {
+            activation: ActivationStatus::Reset,
+            activation_done_at: 0.0,
+            requested: 0.0,
+            target: 0.0,
+            setpoint: 0.0,
+            speed_rad_s: FINGER_SPEED_MAX,
+            max_torque: GRIPPER_MAX_TORQUE,
+            object: ObjectDetection::AtPosition,
+            closing: false,
+            stalled_for: 0.0,
+        }
+    }
+
+    /// Start a motion to `position` (fraction) with `speed`, `force` fractions.
+    pub fn command(&mut self, position: f64, speed: f64, force: f64, q: f64) {
+        self.requested = position;
+        self.target = position * FINGER_CLOSED_RAD;
+        self.speed_rad_s = FINGER_SPEED_MIN + speed * (FINGER_SPEED_MAX - FINGER_SPEED_MIN);
+        self.max_torque = FINGER_TORQUE_MIN + force * (GRIPPER_MAX_TORQUE - FINGER_TORQUE_MIN);
+        // Start the ramp from where the fingers are, not from an old set-point.
+        self.setpoint = q;
+        self.closing = self.target > q;
+        self.object = ObjectDetection::Moving;
+        self.stalled_for = 0.0;
+    }
+}
+
+/// First gripper contact during the descent (the collision ground truth).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContactEvent {
+    /// `"table"`, an object's name, or another geom's name.
+    pub with: String,
+    /// TCP z at the contact (m).
+    pub tcp_z_m: f64,
+    /// Simulation time (s).
+    pub time_s: f64,
+}
+
+/// Ground-truth bookkeeping of the grasp primitive.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct Monitor {
+    pub phase: Option<GraspPhase>,
+    /// Gripper contacts during the descent above this TCP z count as a collision.
+    pub descent_target_z: f64,
+    pub first_descent_contact: Option<ContactEvent>,
+    pub descent_collision: Option<ContactEvent>,
+}
+
+/// Result of one physics step's contact scan.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct StepForces {
+    /// Magnitude of the net external force on the robot (N).
+    pub external_n: f64,
+}
+
+/// A saved world state (see [`crate::Snapshot`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct WorldState {
+    pub generation: u64,
+    pub physics: Box<[f64]>,
+    pub arm: ArmServo,
+    pub gripper: GripperServo,
+    pub parked: Vec<bool>,
+    pub monitor: Monitor,
+}
+
+/// The physics world.
+pub(crate) struct World {
+    pub model: Arc<MjModel>,
+    pub data: MjData<Arc<MjModel>>,
+    pub ids: Ids,
+    pub objects: Vec<ObjectSpec>,
+    /// Objects taken out of the scene (in the bin, fallen off): kept far away.
+    pub parked: Vec<bool>,
+    pub arm: ArmServo,
+    pub gripper: GripperServo,
+    pub monitor: Monitor,
+    pub last_forces: StepForces,
+    pub kin: UrParams,
+    pub flange_from_tcp: Pose,
+    pub tcp_from_flange: Pose,
+    /// Bumped whenever the model is rebuilt (snapshots and camera copies check it).
+    pub generation: u64,
+    pub dt: f64,
+    pub steps: u64,
+}
+
+fn mat3(m: &[f64; 9]) -> Rotation3<f64> {
+    Rotation3::from_matrix_unchecked(Matrix3::new(m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]))
+}
+
+/// MuJoCo position and (w, x, y, z) quaternion of a pose.
+pub(crate) fn mj_pose(p: &Pose) -> ([f64; 3], [f64; 4]) {
+    let t = p.translation.vector;
+    let q = p.rotation.quaternion();
+    ([t.x, t.y, t.z], [q.w, q.i, q.j, q.k])
+}
+
+/// Pose from MuJoCo's position + row-major rotation matrix.
+pub(crate) fn pose_from(pos: &[f64; 3], mat: &[f64; 9]) -> Pose {
+    Isometry3::from_parts(Translation3::new(pos[0], pos[1], pos[2]), UnitQuaternion::from_rotation_matrix(&mat3(mat)))
+}
+
+impl World {
+    /// Compile the scene with `objects` (all parked) and put the arm at `home`.
+    pub fn new(
+        scene_config: &SceneConfig,
+        objects: Vec<ObjectSpec>,
+        home: &Joints,
+        generation: u64,
+    ) -> Result<Self, SimError> {
+        let xml = scene::build_mjcf(scene_config, &objects)?;
+        let model = MjModel::from_xml_string(&xml).map_err(|e| SimError::Compile(format!("{e}")))?;
+        let model = Arc::new(model);
+        let ids = Ids::new(&model, &objects, scene_config.drive)?;
+        let data = MjData::new(model.clone());
+        let dt = model.opt().timestep;
+        let n = objects.len();
+        let flange_from_tcp = scene::flange_from_tcp();
+        let mut w = Self {
+            model,
+            data,
+            ids,
+            objects,
+            parked: vec![true; n],
+            arm: ArmServo { setpoint: *home, setpoint_vel: [0.0; 6], stop: None },
+            gripper: GripperServo::new(),
+            monitor: Monitor::default(),
+            last_forces: StepForces::default(),
+            kin: UrParams::sim(),
+            flange_from_tcp,
+            tcp_from_flange: flange_from_tcp.inverse(),
+            generation,
+            dt,
+            steps: 0,
+        };
+        w.teleport_arm(home);
+        w.check_kinematics()?;
+        Ok(w)
+    }
+
+    /// Put the arm at `q` at rest (set-up only: never during an attempt).
+    pub fn teleport_arm(&mut self, q: &Joints) {
+        if let Some(arm) = self.ids.arm {
+            for (j, &qj) in q.iter().enumerate() {
+                self.data.qpos_mut()[arm.qpos[j]] = qj;
+                self.data.qvel_mut()[arm.dof[j]] = 0.0;
+            }
+        }
+        if let Some(m) = self.ids.mocap {
+            let (pos, quat) = mj_pose(&self.kin.fk(q));
+            self.data.mocap_pos_mut()[m.mocap] = pos;
+            self.data.mocap_quat_mut()[m.mocap] = quat;
+            let qpos = self.data.qpos_mut();
+            qpos[m.hand_qpos..m.hand_qpos + 3].copy_from_slice(&pos);
+            qpos[m.hand_qpos + 3..m.hand_qpos + 7].copy_from_slice(&quat);
+            self.data.qvel_mut()[m.hand_dof..m.hand_dof + 6].fill(0.0);
+        }
+        self.arm = ArmServo { setpoint: *q, setpoint_vel: [0.0; 6], stop: None };
+        self.park_objects();
+        self.data.forward();
+    }
+
+    /// hal's analytic FK must match the compiled model (mount, assets, DH set).
+    fn check_kinematics(&mut self) -> Result<(), SimError> {
+        let Some(arm) = self.ids.arm else { return Ok(()) };
+        let saved: Vec<f64> = self.data.qpos().to_vec();
+        let q = [0.3, -1.2, 1.4, -1.9, -1.4, 0.6];
+        for (j, &qj) in q.iter().enumerate() {
+            self.data.qpos_mut()[arm.qpos[j]] = qj;
+        }
+        self.data.forward();
+        let mj = self.flange_pose();
+        let (dp, dr) = pose_distance(&mj, &self.kin.fk(&q));
+        self.data.qpos_mut().copy_from_slice(&saved);
+        self.data.forward();
+        if dp > 1e-6 || dr > 1e-6 {
+            return Err(SimError::KinematicsMismatch { position_error_m: dp, rotation_error_rad: dr });
+        }
+        Ok(())
+    }
+
+    pub fn time(&self) -> f64 {
+        self.data.time()
+    }
+
+    /// Measured joints (mocap drive: there are no arm joints, the set-point is reported).
+    pub fn joints(&self) -> Joints {
+        match self.ids.arm {
+            Some(arm) => {
+                let qpos = self.data.qpos();
+                std::array::from_fn(|j| qpos[arm.qpos[j]])
+            }
+            None => self.arm.setpoint,
+        }
+    }
+
+    pub fn joint_velocities(&self) -> Joints {
+        match self.ids.arm {
+            Some(arm) => {
+                let qvel = self.data.qvel();
+                std::array::from_fn(|j| qvel[arm.dof[j]])
+            }
+            None => self.arm.setpoint_vel,
+        }
+    }
+
+    pub fn finger(&self) -> (f64, f64) {
+        (self.data.qpos()[self.ids.finger_qpos], self.data.qvel()[self.ids.finger_dof])
+    }
+
+    pub fn flange_pose(&self) -> Pose {
+        let b = self.ids.flange_body;
+        pose_from(&self.data.xpos()[b], &self.data.xmat()[b])
+    }
+
+    pub fn tcp_pose(&self) -> Pose {
+        let s = self.ids.tcp_site;
+        pose_from(&self.data.site_xpos()[s], &self.data.site_xmat()[s])
+    }
+
+    /// Object `i`'s position and orientation (w, x, y, z).
+    pub fn object_pose(&self, i: usize) -> ([f64; 3], [f64; 4]) {
+        let a = self.ids.objects[i].qpos;
+        let q = self.data.qpos();
+        ([q[a], q[a + 1], q[a + 2]], [q[a + 3], q[a + 4], q[a + 5], q[a + 6]])
+    }
+
+    /// Place object `i` (and un-park it), at rest.
+    pub fn place_object(&mut self, i: usize, pos: [f64; 3], quat: [f64; 4]) {
+        let o = self.ids.objects[i];
+        let qpos = self.data.qpos_mut();
+        qpos[o.qpos..o.qpos + 3].copy_from_slice(&pos);
+        qpos[o.qpos + 3..o.qpos + 7].copy_from_slice(&quat);
+        self.data.qvel_mut()[o.dof..o.dof + 6].fill(0.0);
+        self.parked[i] = false;
+    }
+
+    /// Take object `i` out of the scene.
+    pub fn park_object(&mut self, i: usize) {
+        self.parked[i] = true;
+        self.park_objects();
+    }
+
+    /// Hold every parked object at its spot, at rest: far away and apart, they never touch
+    /// anything, and freezing them keeps them from falling forever.
+    fn park_objects(&mut self) {
+        for i in 0..self.objects.len() {
+            if !self.parked[i] {
+                continue;
+            }
+            let o = self.ids.objects[i];
+            let p = scene::park_position(i);
+            let qpos = self.data.qpos_mut();
+            qpos[o.qpos..o.qpos + 3].copy_from_slice(&p);
+            qpos[o.qpos + 3..o.qpos + 7].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
+            self.data.qvel_mut()[o.dof..o.dof + 6].fill(0.0);
+        }
+    }
+
+    /// One physics step with both controllers and the contact scan.
+    pub fn step(&mut self) {
+        if let Some(arm) = self.ids.arm {
+            let ctrl = self.data.ctrl_mut();
+            for j in 0..6 {
+                // Velocity feed-forward: kp (q* - q) + kv (qd* - qd) through MuJoCo's
+                // position actuator, whose own damping term is -kv qd.
+                ctrl[arm.act[j]] = self.arm.setpoint[j] + SERVO_KV[j] / SERVO_KP[j] * self.arm.setpoint_vel[j];
+            }
+        }
+        if let Some(m) = self.ids.mocap {
+            // The weld pulls the hand to the flange pose of the joint set-point.
+            let (pos, quat) = mj_pose(&self.kin.fk(&self.arm.setpoint));
+            self.data.mocap_pos_mut()[m.mocap] = pos;
+            self.data.mocap_quat_mut()[m.mocap] = quat;
+        }
+        self.gripper_control();
+        self.data.step();
+        self.steps += 1;
+        self.park_objects();
+        self.scan_contacts();
+        self.gripper_status_update();
+    }
+
+    fn gripper_control(&mut self) {
+        let (q, _) = self.finger();
+        let g = &mut self.gripper;
+        if g.activation == ActivationStatus::Activating && self.data.time() >= g.activation_done_at {
+            g.activation = ActivationStatus::Activated;
+        }
+        let step = g.speed_rad_s * self.dt;
+        g.setpoint += (g.target - g.setpoint).clamp(-step, step);
+        // Software force limit: the servo's torque kp (ctrl - q) never exceeds max_torque.
+        let reach = g.max_torque / GRIPPER_KP;
+        let ctrl = q + (g.setpoint - q).clamp(-reach, reach);
+        self.data.ctrl_mut()[self.ids.gripper_act] = ctrl;
+    }
+
+    /// The 2F-85's `gOBJ` logic from the finger motion.
+    fn gripper_status_update(&mut self) {
+        let (q, qd) = self.finger();
+        let dt = self.dt;
+        let g = &mut self.gripper;
+        let at_target = (q - g.target).abs() < FINGER_AT_TOL;
+        let ramp_done = (g.setpoint - g.target).abs() < 1e-9;
+        match g.object {
+            ObjectDetection::Moving => {
+                if at_target && ramp_done && qd.abs() < 0.2 {
+                    g.object = ObjectDetection::AtPosition;
+                } else if qd.abs() < FINGER_STALL_SPEED && (g.setpoint - q).abs() > FINGER_AT_TOL {
+                    g.stalled_for += dt;
+                    if g.stalled_for >= FINGER_STALL_TIME {
+                        g.object =
+                            if g.closing { ObjectDetection::ContactClosing } else { ObjectDetection::ContactOpening };
+                    }
+                } else {
+                    g.stalled_for = 0.0;
+                }
+            }
+            ObjectDetection::ContactClosing | ObjectDetection::ContactOpening => {
+                // A held object that slips out lets the fingers run on to the target.
+                if at_target {
+                    g.object = ObjectDetection::AtPosition;
+                } else if qd.abs() > 0.3 {
+                    g.object = ObjectDetection::Moving;
+                    g.stalled_for = 0.0;
+                }
+            }
+            ObjectDetection::AtPosition => {}
+        }
+    }
+
+    /// Net external force on the robot, and gripper contacts for the collision monitor.
+    fn scan_contacts(&mut self) {
+        let mut net = Vector3::zeros();
+        let ncon = self.data.contact().len();
+        let descending = self.monitor.phase == Some(GraspPhase::Descend) && self.monitor.descent_collision.is_none();
+        let mut touched: Option<usize> = None;
+        for i in 0..ncon {
+            let (g1, g2, frame, exclude) = {
+                let c = &self.data.contact()[i];
+                (c.geom1, c.geom2, c.frame, c.exclude)
+            };
+            if g1 < 0 || g2 < 0 || exclude != 0 {
+                continue;
+            }
+            let (g1, g2) = (g1 as usize, g2 as usize);
+            let (r1, r2) = (self.ids.robot_geom[g1], self.ids.robot_geom[g2]);
+            if r1 == r2 {
+                continue; // self-contact or environment-only
+            }
+            let f = self.data.contact_force(i);
+            let n = Vector3::new(frame[0], frame[1], frame[2]);
+            let t1 = Vector3::new(frame[3], frame[4], frame[5]);
+            let t2 = Vector3::new(frame[6], frame[7], frame[8]);
+            // MuJoCo's contact normal points from geom1 to geom2; the force acts on geom2
+            // along it and on geom1 against it.
+            let on_geom2 = n * f[0] + t1 * f[1] + t2 * f[2];
+            net += if r2 { on_geom2 } else { -on_geom2 };
+            if descending {
+                let (robot, other) = if r1 { (g1, g2) } else { (g2, g1) };
+                if self.ids.gripper_geom[robot] && touched.is_none() {
+                    touched = Some(other);
+                }
+            }
+        }
+        self.last_forces = StepForces { external_n: net.norm() };
+        if let Some(other) = touched {
+            let with = if other == self.ids.table_geom {
+                "table".to_string()
+            } else if let Some(o) = self.ids.geom_object[other] {
+                self.objects[o].name.clone()
+            } else {
+                self.model.id_to_name(MjtObjBase::mjOBJ_GEOM, other).unwrap_or("geom").to_string()
+            };
+            let tcp_z = self.tcp_pose().translation.z;
+            let event = ContactEvent { with, tcp_z_m: tcp_z, time_s: self.data.time() };
+            if self.monitor.first_descent_contact.is_none() {
+                self.monitor.first_descent_contact = Some(event.clone());
+            }
+            // Contact at the target height is the grasp itself, not a collision.
+            if tcp_z > self.monitor.descent_target_z + 0.003 {
+                self.monitor.descent_collision = Some(event);
+            }
+        }
+    }
+
+    /// Latch a protective stop: the servo holds the current joints.
+    pub fn protective_stop(&mut self, cause: ProtectiveStopCause) -> ProtectiveStop {
+        let q = self.joints();
+        let stop = ProtectiveStop { cause, joints: q, time_s: self.time() };
+        self.arm = ArmServo { setpoint: q, setpoint_vel: [0.0; 6], stop: Some(stop) };
+        stop
+    }
+
+    /// Begin activation (the real gripper takes a moment and moves its fingers once).
+    pub fn activate_gripper(&mut self) {
+        if self.gripper.activation == ActivationStatus::Reset {
+            self.gripper.activation = ActivationStatus::Activating;
+            self.gripper.activation_done_at = self.time() + ACTIVATION_TIME_S;
+        }
+    }
+
+    /// Activated and fingers fully open, instantly (scene set-up only).
+    pub fn gripper_ready_open(&mut self) {
+        let mut g = GripperServo::new();
+        g.activation = ActivationStatus::Activated;
+        self.gripper = g;
+    }
+
+    pub fn save(&self) -> WorldState {
+        WorldState {
+            generation: self.generation,
+            physics: self.data.state(MjtState::mjSTATE_INTEGRATION as u32),
+            arm: self.arm,
+            gripper: self.gripper,
+            parked: self.parked.clone(),
+            monitor: self.monitor.clone(),
+        }
+    }
+
+    pub fn restore(&mut self, s: &WorldState) -> Result<(), SimError> {
+        if s.generation != self.generation {
+            return Err(SimError::Snapshot(format!(
+                "taken in scene generation {}, the cell is now at generation {} (reset in between)",
+                s.generation, self.generation
+            )));
+        }
+        self.data
+            .set_state(&s.physics, MjtState::mjSTATE_INTEGRATION as u32)
+            .map_err(|e| SimError::Snapshot(format!("{e}")))?;
+        self.arm = s.arm;
+        self.gripper = s.gripper;
+        self.parked.clone_from(&s.parked);
+        self.monitor = s.monitor.clone();
+        // set_state leaves derived quantities (xpos, contacts) stale until forward().
+        self.data.forward();
+        Ok(())
+    }
+}

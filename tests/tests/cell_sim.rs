@@ -1,0 +1,116 @@
+//! Hardware in the loop against the MuJoCo twin: the real pipeline in two processes
+//! (`hpsg sim` = controller, `hpsg sim serve` = twin), real iceoryx2 frames, real ONNX
+//! Runtime, real MuJoCo physics and rendering, the device link over TCP.
+//!
+//! Every limit on a wait here is a hang guard, not a timing assertion.
+
+use hpsg_e2e::{ChildGuard, hpsg, repo_root};
+use std::path::Path;
+use std::time::Duration;
+
+const HANG_GUARD: Duration = Duration::from_secs(600);
+
+fn read_report(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("report.json")).expect("report.json written");
+    serde_json::from_str(&text).expect("report.json parses")
+}
+
+fn sim(args: &[&str], out: &Path) -> std::process::Output {
+    ChildGuard::spawn(hpsg().arg("sim").args(args).arg("--out").arg(out)).wait_output(HANG_GUARD)
+}
+
+#[test]
+fn an_episode_on_the_twin_reports_the_simulators_ground_truth_and_stays_in_the_envelope() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = sim(&["--episodes", "1", "--max-attempts", "4", "--seed", "3"], dir.path());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "hpsg sim failed\nstdout:\n{stdout}\nstderr:\n{stderr}");
+    let r = read_report(dir.path());
+    let attempts = r["attempts"].as_array().expect("attempts");
+    assert!(!attempts.is_empty() && attempts.len() <= 4, "{r}");
+    // Every attempt was judged by the simulator, and the metrics are exactly its verdicts.
+    let n = attempts.len() as f64;
+    let truth = |a: &serde_json::Value, k: &str| a["truth"][k].as_bool().unwrap_or_else(|| panic!("no truth in {a}"));
+    let successes = attempts.iter().filter(|a| truth(a, "success")).count() as f64;
+    let collisions = attempts.iter().filter(|a| truth(a, "collision")).count() as f64;
+    let s = &r["summary"];
+    assert_eq!(s["attempts"].as_u64().unwrap() as f64, n, "{s}");
+    assert!((s["grasp_success_rate"].as_f64().unwrap() - successes / n).abs() < 1e-12, "{s}");
+    assert!((s["collision_rate"].as_f64().unwrap() - collisions / n).abs() < 1e-12, "{s}");
+    // Commands went through the envelope check, and none was refused or outside.
+    assert!(r["safety"]["commands_checked"].as_u64().unwrap() > n as u64, "{r}");
+    assert_eq!(r["safety"]["envelope_refusals"], 0, "{r}");
+    // Real frames crossed the transport and every stage was timed.
+    assert!(r["frames"]["accepted"].as_u64().unwrap() >= n as u64, "{r}");
+    let stages = r["stages"].as_array().unwrap();
+    let infer = stages.iter().find(|s| s["stage"] == "infer").unwrap();
+    assert_eq!(infer["count"].as_u64().unwrap(), n as u64, "{infer}");
+    // The human report and a Q-map picture per attempt exist.
+    assert!(dir.path().join("report.html").is_file());
+    assert!(dir.path().join("attempt-0001.png").is_file());
+    // One terminal line per attempt, then the summary.
+    assert!(stdout.contains("ep 0 #01"), "{stdout}");
+    assert!(stdout.contains("grasp success"), "{stdout}");
+}
+
+#[test]
+fn a_model_that_breaks_the_contract_is_refused_before_anything_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("broken.onnx");
+    let bytes = std::fs::read(repo_root().join("models/shipped/reference-fcn.onnx")).unwrap();
+    std::fs::write(&bad, &bytes[..bytes.len() - 1000]).unwrap();
+    let out = sim(&["--model", bad.to_str().unwrap()], dir.path());
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("broken.onnx") && stderr.contains("refused"), "{stderr}");
+    // It failed before the twin started: no report, no twin log.
+    assert!(!dir.path().join("report.json").exists());
+    assert!(!stderr.contains("MuJoCo twin ready"), "{stderr}");
+}
+
+#[test]
+fn when_the_camera_dies_mid_episode_the_cell_stops_safely_and_says_why() {
+    let dir = tempfile::tempdir().unwrap();
+    // The twin's camera stops publishing after 40 frames (about 3 s at 15 fps), during the
+    // first attempts; the controller must stop instead of acting on old frames.
+    let out = sim(&["--max-attempts", "30", "--camera-frames", "40", "--no-pictures"], dir.path());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(4), "{stderr}");
+    assert!(stderr.contains("camera process gone"), "{stderr}");
+    let r = read_report(dir.path());
+    let ep = &r["episodes"][0];
+    assert_eq!(ep["end"], "stopped", "{ep}");
+    assert_eq!(ep["stop_fault"], "camera_gone", "{ep}");
+    // Every grasp that was executed came from a frame the validator accepted.
+    for a in r["attempts"].as_array().unwrap() {
+        if a["command"].is_object() {
+            assert!(a["frame_sequence"].as_u64().unwrap() >= 1, "{a}");
+        }
+    }
+}
+
+#[test]
+fn a_calibration_the_arm_cannot_reach_is_refused_before_anything_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    // A calibration whose shoulder may only turn 0..10 deg: the workspace is out of reach.
+    let cal_src = std::fs::read_to_string(repo_root().join("calib/cells/sim.toml")).unwrap();
+    let cal = cal_src.replace(
+        "kinematics = \"sim\"",
+        "kinematics = \"sim\"\njoint_limits_deg = [[0.0, 10.0], [-360.0, 360.0], [-180.0, 180.0], [-360.0, 360.0], [-360.0, 360.0], [-360.0, 360.0]]",
+    );
+    assert_ne!(cal, cal_src);
+    std::fs::write(dir.path().join("cal.toml"), cal).unwrap();
+    let cell_src = std::fs::read_to_string(repo_root().join("cells/sim.toml")).unwrap();
+    let model = repo_root().join("models/shipped/reference-fcn.onnx");
+    let cell = cell_src
+        .replace("calibration = \"../calib/cells/sim.toml\"", "calibration = \"cal.toml\"")
+        .replace("model = \"../models/shipped/reference-fcn.onnx\"", &format!("model = {:?}", model.to_str().unwrap()));
+    std::fs::write(dir.path().join("cell.toml"), cell).unwrap();
+    let out = sim(&["--cell", dir.path().join("cell.toml").to_str().unwrap()], &dir.path().join("run"));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("cal.toml") && stderr.contains("outside the arm's reach"), "{stderr}");
+    assert!(!stderr.contains("MuJoCo twin ready"), "the twin must not even start: {stderr}");
+    assert!(!dir.path().join("run/report.json").exists());
+}
