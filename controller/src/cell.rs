@@ -66,6 +66,10 @@ pub trait TruthSource {
     fn begin_attempt(&mut self, command: &GraspCommand) -> anyhow::Result<()>;
     /// End of an attempt: what really happened.
     fn end_attempt(&mut self) -> anyhow::Result<AttemptTruth>;
+    /// A scripted grasp from ground-truth object poses (`None`: nothing left to grasp).
+    fn oracle_grasp(&mut self) -> anyhow::Result<Option<GraspCommand>>;
+    /// Save a picture of the scene for humans (the twin's front view).
+    fn save_picture(&mut self, path: &std::path::Path) -> anyhow::Result<()>;
 }
 
 /// One attempt as the run report lists it.
@@ -137,6 +141,11 @@ pub struct Supervisor {
     pub protective_stops_this_episode: u32,
     /// Called after each attempt (progress output).
     pub on_attempt: Box<dyn FnMut(&AttemptRecord)>,
+    /// Take grasps from the truth source's scripted policy instead of the model (a
+    /// ground-truth baseline and demo; perception is skipped).
+    pub oracle: bool,
+    /// Where to save a picture of the scene at the end of each episode.
+    pub picture_dir: Option<std::path::PathBuf>,
 }
 
 const MAX_FRAME_TIMEOUTS: u32 = 3;
@@ -288,6 +297,13 @@ impl Supervisor {
             }
             rec.end = EpisodeEnd::AttemptLimit;
         }
+        if let (Some(truth), Some(dir)) = (self.truth.as_mut(), self.picture_dir.as_ref()) {
+            let path = dir.join(format!("episode-{episode:03}-front.png"));
+            match truth.save_picture(&path) {
+                Ok(()) => tracing::info!(path = %path.display(), "front view of the scene saved"),
+                Err(e) => tracing::warn!("no front view for episode {episode}: {e:#}"),
+            }
+        }
         (rec, attempts, stop)
     }
 
@@ -317,6 +333,9 @@ impl Supervisor {
             rec.fault = Some(f);
             rec.fault_message = Some(msg);
         };
+        if self.oracle {
+            return self.run_oracle_attempt(rec, start);
+        }
         let planned = match self.perceive() {
             Ok(p) => p,
             Err((f @ CellFault::Unplannable, msg)) => {
@@ -351,6 +370,46 @@ impl Supervisor {
         let command = GraspCommand { x: t.x, y: t.y, z: t.z, yaw: planned.plan.yaw_rad };
         rec.command = Some(command);
 
+        self.execute(rec, command, start)
+    }
+
+    /// A grasp from the scripted policy (no perception).
+    fn run_oracle_attempt(&mut self, mut rec: AttemptRecord, start: Instant) -> (AttemptRecord, Option<CellFault>) {
+        let oracle = match self.truth.as_mut().map(|t| t.oracle_grasp()) {
+            Some(Ok(c)) => c,
+            Some(Err(e)) => {
+                rec.fault = Some(CellFault::DeviceLink);
+                rec.fault_message = Some(format!("scripted policy failed: {e:#}"));
+                return (rec, Some(CellFault::DeviceLink));
+            }
+            None => {
+                rec.fault = Some(CellFault::NoAction);
+                rec.fault_message = Some("the scripted policy needs a device with ground truth (the twin)".into());
+                return (rec, Some(CellFault::NoAction));
+            }
+        };
+        let Some(command) = oracle else {
+            rec.fault = Some(CellFault::NoAction);
+            rec.fault_message = Some("scripted policy: nothing left to grasp".into());
+            return (rec, None);
+        };
+        rec.selection = Some("oracle");
+        rec.command = Some(command);
+        self.execute(rec, command, start)
+    }
+
+    /// Execute `command` on the motion side and verify the outcome.
+    fn execute(
+        &mut self,
+        mut rec: AttemptRecord,
+        command: GraspCommand,
+        start: Instant,
+    ) -> (AttemptRecord, Option<CellFault>) {
+        let attempt = rec.attempt;
+        let fail = |rec: &mut AttemptRecord, f: CellFault, msg: String| {
+            rec.fault = Some(f);
+            rec.fault_message = Some(msg);
+        };
         if let Some(truth) = self.truth.as_mut()
             && let Err(e) = truth.begin_attempt(&command)
         {
@@ -479,6 +538,8 @@ mod tests {
             out_of_view_ns: 0,
             protective_stops_this_episode: 0,
             on_attempt: Box::new(|_| {}),
+            oracle: false,
+            picture_dir: None,
         };
         (sup, grasps)
     }

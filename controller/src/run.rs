@@ -42,6 +42,8 @@ pub struct RunOptions {
     pub pictures: bool,
     /// Show a progress bar (off in tests and when stderr is not a terminal).
     pub progress: bool,
+    /// Grasps from the twin's scripted ground-truth policy instead of the model.
+    pub oracle: bool,
 }
 
 /// Everything a run produced.
@@ -77,6 +79,13 @@ impl TruthSource for LinkTruth {
     fn end_attempt(&mut self) -> anyhow::Result<AttemptTruth> {
         let v = self.call("sim_end_attempt", serde_json::Value::Null)?;
         serde_json::from_value(v).context("sim_end_attempt answer")
+    }
+    fn oracle_grasp(&mut self) -> anyhow::Result<Option<GraspCommand>> {
+        let v = self.call("sim_oracle_grasp", serde_json::Value::Null)?;
+        serde_json::from_value(v).context("sim_oracle_grasp answer")
+    }
+    fn save_picture(&mut self, path: &std::path::Path) -> anyhow::Result<()> {
+        self.call("sim_front_png", serde_json::json!({ "path": path })).map(|_| ())
     }
 }
 
@@ -206,6 +215,8 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
         joints: primitive.home,
         out_of_view_ns: 0,
         protective_stops_this_episode: 0,
+        oracle: opts.oracle,
+        picture_dir: opts.pictures.then(|| opts.out_dir.clone()),
         on_attempt: Box::new(move |a: &AttemptRecord| {
             let line = attempt_line(a);
             match &bar {

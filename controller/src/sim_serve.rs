@@ -8,7 +8,9 @@
 //! * the **device link** (TCP, [`hpsg_hal::link`]) serves the arm and the gripper to one
 //!   controller at a time, plus the twin's own requests:
 //!   `sim_reset {seed}` → `{objects}`, `sim_begin_attempt {x,y,z,yaw}`,
-//!   `sim_end_attempt` → ground truth `{success, collision, scene_changed, objects_remaining}`.
+//!   `sim_end_attempt` → ground truth `{success, collision, scene_changed, objects_remaining}`,
+//!   `sim_oracle_grasp` → a scripted grasp from ground-truth poses (or null),
+//!   `sim_front_png {path}` → a front-view picture for humans.
 //!
 //! The first line on stdout is `{"listening": "127.0.0.1:PORT", "service": "…"}` so a
 //! parent process (`hpsg sim`, the tests) can connect.
@@ -35,6 +37,8 @@ pub struct ServeOptions {
     pub connections: Option<u32>,
     /// Fault injection: stop the camera after this many frames.
     pub camera_frames: Option<u64>,
+    /// Fault injection: every k-th frame has no valid depth.
+    pub zero_depth_every: Option<u64>,
 }
 
 struct TwinServer {
@@ -93,6 +97,12 @@ impl DeviceServer for TwinServer {
                 serde_json::to_value(truth).map_err(|e| e.to_string())
             }
             "sim_objects_remaining" => Ok(serde_json::json!(self.env.objects_remaining())),
+            "sim_oracle_grasp" => serde_json::to_value(self.env.oracle_grasp()).map_err(|e| e.to_string()),
+            "sim_front_png" => {
+                let path = args["path"].as_str().ok_or("sim_front_png needs {\"path\": string}")?;
+                self.env.save_front_png(std::path::Path::new(path)).map_err(|e| format!("front view: {e}"))?;
+                Ok(serde_json::Value::Null)
+            }
             _ => Err(format!("unknown extension request '{name}'")),
         }
     }
@@ -115,6 +125,7 @@ pub fn serve(opts: &ServeOptions) -> anyhow::Result<()> {
             service: opts.service.clone(),
             rate_hz: opts.camera_fps,
             max_frames: opts.camera_frames,
+            zero_depth_every: opts.zero_depth_every,
             ..Default::default()
         };
         std::thread::Builder::new().name("sim-camera".into()).spawn(move || {

@@ -251,6 +251,9 @@ pub struct PublisherConfig {
     pub camera: CameraOptions,
     /// Stop after this many frames (`None`: until `stop`).
     pub max_frames: Option<u64>,
+    /// Fault injection: every k-th frame goes out with no valid depth (a sensor dropout),
+    /// for tests of the controller's frame validation.
+    pub zero_depth_every: Option<u64>,
 }
 
 impl Default for PublisherConfig {
@@ -260,6 +263,7 @@ impl Default for PublisherConfig {
             rate_hz: 30.0,
             camera: CameraOptions::default(),
             max_frames: None,
+            zero_depth_every: None,
         }
     }
 }
@@ -293,7 +297,16 @@ pub fn run_camera_publisher(cell: &SimCell, config: &PublisherConfig, stop: &Ato
         camera.render_top()?;
         let capture = monotonic_now_ns();
         let mut result = Ok(());
-        publisher.publish_with(|frame| result = camera.write_frame(frame, capture))?;
+        let dropout = config.zero_depth_every.is_some_and(|k| k > 0 && (stats.frames + 1) % k == 0);
+        publisher.publish_with(|frame| {
+            result = camera.write_frame(frame, capture);
+            if dropout {
+                frame.depth_used_mut().fill(0);
+                if frame.header.flags & hpsg_hal::frame::FLAG_HAS_CHECKSUM != 0 {
+                    frame.seal_checksum();
+                }
+            }
+        })?;
         result?;
         stats.frames += 1;
         busy += started.elapsed();

@@ -114,3 +114,37 @@ fn a_calibration_the_arm_cannot_reach_is_refused_before_anything_moves() {
     assert!(!stderr.contains("MuJoCo twin ready"), "the twin must not even start: {stderr}");
     assert!(!dir.path().join("run/report.json").exists());
 }
+
+#[test]
+fn frames_without_valid_depth_are_rejected_and_the_loop_carries_on() {
+    let dir = tempfile::tempdir().unwrap();
+    // Every 3rd frame of the twin's camera is a sensor dropout (no valid depth).
+    let out = sim(&["--max-attempts", "3", "--zero-depth-every", "3", "--no-pictures"], dir.path());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let r = read_report(dir.path());
+    assert!(r["frames"]["rejected"]["no_valid_depth"].as_u64().unwrap() >= 1, "{}", r["frames"]);
+    assert!(stderr.contains("frame rejected"), "{stderr}");
+    // The episode went on with valid frames: three grasps were planned and executed.
+    let attempts = r["attempts"].as_array().unwrap();
+    assert_eq!(attempts.len(), 3, "{r}");
+    assert!(attempts.iter().all(|a| a["command"].is_object() && a["frame_sequence"].as_u64().unwrap() > 0));
+}
+
+#[test]
+fn the_scripted_policy_clears_objects_through_the_real_motion_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = sim(&["--policy", "oracle", "--max-attempts", "6", "--seed", "1"], dir.path());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r = read_report(dir.path());
+    let successes = r["summary"]["successes"].as_u64().unwrap();
+    assert!(successes >= 3, "the oracle should clear most of what it tries: {}", r["summary"]);
+    // Objects really left the table, per the simulator.
+    let left: Vec<u64> =
+        r["attempts"].as_array().unwrap().iter().map(|a| a["truth"]["objects_remaining"].as_u64().unwrap()).collect();
+    assert!(left.windows(2).all(|w| w[1] <= w[0]) && left.last() < left.first().map(|f| f + 1).as_ref(), "{left:?}");
+    assert_eq!(r["safety"]["envelope_refusals"], 0);
+    assert!(dir.path().join("episode-000-front.png").is_file());
+    assert!(stdout.contains("truth: success"), "{stdout}");
+}

@@ -44,12 +44,19 @@ pub struct SimArgs {
     /// No per-attempt Q-map pictures.
     #[arg(long)]
     pub no_pictures: bool,
+    /// Where grasps come from: `model` (the cell's policy) or `oracle` (the twin's scripted
+    /// ground-truth policy: a baseline that shows the cell clearing the table).
+    #[arg(long, default_value = "model", value_parser = ["model", "oracle"])]
+    pub policy: String,
     /// Override the episode's attempt limit (the paper's 30).
     #[arg(long)]
     pub max_attempts: Option<u32>,
     /// Twin fault injection (tests): the camera stops after this many frames.
     #[arg(long, hide = true)]
     pub camera_frames: Option<u64>,
+    /// Twin fault injection (tests): every k-th frame has no valid depth.
+    #[arg(long, hide = true)]
+    pub zero_depth_every: Option<u64>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -76,6 +83,9 @@ pub struct ServeArgs {
     /// process died).
     #[arg(long)]
     pub camera_frames: Option<u64>,
+    /// Fault injection: every k-th frame goes out with no valid depth.
+    #[arg(long)]
+    pub zero_depth_every: Option<u64>,
 }
 
 #[derive(Debug, Args)]
@@ -143,6 +153,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
             camera_fps: s.camera_fps,
             connections: s.connections,
             camera_frames: s.camera_frames,
+            zero_depth_every: s.zero_depth_every,
         })?;
         return Ok(ExitCode::SUCCESS);
     }
@@ -175,6 +186,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
         .args(["sim", "serve", "--scenario", &scenario, "--service", &service, "--connections", "1"])
         .args(["--camera-fps", &sim.camera_fps.to_string()])
         .args(args.camera_frames.map(|n| vec!["--camera-frames".to_string(), n.to_string()]).unwrap_or_default())
+        .args(args.zero_depth_every.map(|k| vec!["--zero-depth-every".to_string(), k.to_string()]).unwrap_or_default())
         .stdout(Stdio::piped())
         .spawn()
         .context("starting the twin process")?;
@@ -200,8 +212,10 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
         truth: true,
         pictures: !args.no_pictures,
         progress: args.episodes > 1 && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        oracle: args.policy == "oracle",
     };
-    let result = finish(&opts, "HPSG simulated cell");
+    let title = if opts.oracle { "HPSG simulated cell — scripted oracle policy" } else { "HPSG simulated cell" };
+    let result = finish(&opts, title);
     // The twin exits after our connection closed; don't leave it behind in any case.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
     loop {
@@ -229,6 +243,7 @@ pub fn run_real(args: RunArgs) -> anyhow::Result<ExitCode> {
         truth: args.truth,
         pictures: true,
         progress: args.episodes > 1 && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        oracle: false,
     };
     finish(&opts, "HPSG cell run")
 }
