@@ -49,6 +49,7 @@ pub mod export;
 pub mod inspect;
 pub mod onnx;
 pub mod overlay;
+pub mod parity;
 pub mod pipeline;
 pub mod postprocess;
 pub mod preprocess;
