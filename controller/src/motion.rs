@@ -184,7 +184,9 @@ pub fn motion_thread<A: Arm, G: Gripper>(
         let protective_stop = state.as_ref().and_then(|s| s.protective_stop);
         let msg = MotionDone {
             attempt,
-            result: result.map(|r| r.unwrap_or_else(empty_report)),
+            // Homing answers with an empty report, so every answer has the same shape.
+            result: result
+                .map(|r| r.unwrap_or_else(|| GraspReport::not_run(GraspCommand { x: 0.0, y: 0.0, z: 0.0, yaw: 0.0 }))),
             protective_stop,
             gripper: gripper.status().ok(),
             out_of_view_ns: monotonic_now_ns(),
@@ -213,17 +215,4 @@ fn go_home<A: Arm, G: Gripper>(
     gripper.open(primitive.open_speed, primitive.open_force).map_err(|e| format!("opening the gripper: {e}"))?;
     arm.move_joints(&primitive.home, &MoveOptions::new(primitive.transit)).map_err(|e| format!("moving home: {e}"))?;
     Ok(())
-}
-
-/// A report for jobs that are not grasps (homing), so every answer has the same shape.
-fn empty_report() -> GraspReport {
-    GraspReport {
-        command: GraspCommand { x: 0.0, y: 0.0, z: 0.0, yaw: 0.0 },
-        descent: None,
-        object_detected_after_close: false,
-        object_detected_after_lift: false,
-        object_held_at_dropoff: false,
-        durations: Default::default(),
-        fault: None,
-    }
 }

@@ -795,6 +795,20 @@ pub struct GraspReport {
 }
 
 impl GraspReport {
+    /// The report of a primitive that never ran (homing jobs, attempts judged without the
+    /// devices' view): nothing detected, no phase durations, no fault.
+    pub fn not_run(command: GraspCommand) -> Self {
+        Self {
+            command,
+            descent: None,
+            object_detected_after_close: false,
+            object_detected_after_lift: false,
+            object_held_at_dropoff: false,
+            durations: PhaseDurations::default(),
+            fault: None,
+        }
+    }
+
     /// The devices' verdict: an object stayed in the fingers all the way to the drop-off.
     pub fn device_success(&self) -> bool {
         self.object_held_at_dropoff && self.fault.is_none()

@@ -171,7 +171,8 @@ pub fn write_reference_model(path: &Path, seed: u64, cfg: &ReferenceNetConfig) -
 }
 
 /// `n` samples of N(0, std^2) as f32 (Box–Muller on a ChaCha stream: portable, seeded).
-fn normals(rng: &mut ChaCha8Rng, n: usize, std: f64) -> Vec<f32> {
+/// Shared with the training crate's initialisation.
+pub fn normals(rng: &mut ChaCha8Rng, n: usize, std: f64) -> Vec<f32> {
     let mut out = Vec::with_capacity(n);
     while out.len() < n {
         // u1 in (0, 1] so that ln(u1) is finite.

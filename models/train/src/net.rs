@@ -24,7 +24,8 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use hpsg_models::contract::INPUT_CHANNELS;
-use rand::{Rng, SeedableRng};
+use hpsg_models::reference::normals;
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -129,22 +130,6 @@ fn conv(
         )));
     }
     c
-}
-
-/// `n` samples of N(0, std^2) (Box–Muller on a ChaCha stream: portable and seeded).
-fn normals(rng: &mut ChaCha8Rng, n: usize, std: f64) -> Vec<f32> {
-    let mut out = Vec::with_capacity(n);
-    while out.len() < n {
-        let u1: f64 = 1.0 - rng.r#gen::<f64>();
-        let u2: f64 = rng.r#gen();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let t = std::f64::consts::TAU * u2;
-        out.push((r * t.cos() * std) as f32);
-        if out.len() < n {
-            out.push((r * t.sin() * std) as f32);
-        }
-    }
-    out
 }
 
 /// Conv + batch norm + ReLU.

@@ -68,15 +68,7 @@ impl SimEnv {
         attempt.truth.finished();
         // Let released or pushed objects come to rest before judging the scene.
         self.cell.step(150);
-        let report = report.unwrap_or(GraspReport {
-            command: attempt.command,
-            descent: None,
-            object_detected_after_close: false,
-            object_detected_after_lift: false,
-            object_held_at_dropoff: false,
-            durations: Default::default(),
-            fault: None,
-        });
+        let report = report.unwrap_or_else(|| GraspReport::not_run(attempt.command));
         self.judge_attempt(&attempt.before, &attempt.truth.carried, report, attempt.wall0, attempt.t0, attempt.steps0)
     }
 }
