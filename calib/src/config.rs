@@ -605,14 +605,14 @@ pub(crate) mod tests {
         assert_eq!(cal.name(), "sim");
         assert_eq!(cal.workspace().size, 224);
         assert_eq!(cal.robot().name, "sim");
-        assert!((cal.flange_from_tcp().translation.vector.z - 0.15).abs() < 1e-12);
+        assert!((cal.flange_from_tcp().translation.vector.z - 0.145).abs() < 1e-12);
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("cells/sim.toml");
         let summary = crate::check_file(&path).unwrap();
-        assert!((summary.camera_height_above_table_m - 0.95).abs() < 1e-12);
+        assert!((summary.camera_height_above_table_m - 1.0).abs() < 1e-12);
         assert!(summary.camera_tilt_deg.abs() < 1e-9);
         assert!((summary.workspace_center_pixel[0] - 319.5).abs() < 1e-9);
-        // 0.95 m / 600 px: 1.58 mm per pixel, finer than the 2 mm cells.
-        assert!((summary.table_mm_per_pixel - 0.95 / 600.0 * 1e3).abs() < 1e-9);
+        // 1.0 m / 600 px: 1.67 mm per pixel, finer than the 2 mm cells.
+        assert!((summary.table_mm_per_pixel - 1.0 / 600.0 * 1e3).abs() < 1e-9);
         let json = serde_json::to_string(&summary).unwrap();
         assert!(json.contains("\"kinematics\":\"sim\""), "{json}");
     }
@@ -692,8 +692,8 @@ pub(crate) mod tests {
             "camera.base_from_camera: rotation matrix is a reflection (det = -1.000000); a rotation has det = +1"
         );
         let e = err(
-            "translation_m = [0.5, 0.0, 0.95]",
-            "translation_m = [0.5, 0.0, 0.95]\nrotation_vector_rad = [3.14159, 0, 0]",
+            "translation_m = [0.5, 0.0, 1.0]",
+            "translation_m = [0.5, 0.0, 1.0]\nrotation_vector_rad = [3.14159, 0, 0]",
         );
         assert_eq!(e, "camera.base_from_camera: give exactly one of rotation_matrix or rotation_vector_rad");
         // The rotation-vector form is accepted on its own.
@@ -718,7 +718,7 @@ pub(crate) mod tests {
 
     #[test]
     fn camera_placement_errors() {
-        let e = err("translation_m = [0.5, 0.0, 0.95]", "translation_m = [0.5, 0.0, 0.25]");
+        let e = err("translation_m = [0.5, 0.0, 1.0]", "translation_m = [0.5, 0.0, 0.25]");
         assert_eq!(
             e,
             "camera.base_from_camera.translation_m: camera at z = 0.25 m is not above the workspace top z = 0.3 m"
@@ -736,8 +736,8 @@ pub(crate) mod tests {
         // Shift the whole cell 0.4 m further out: the far corners leave the UR5e's reach.
         let text = SIM_TOML
             .replace("x_m = [0.276, 0.724]", "x_m = [0.676, 1.124]")
-            .replace("x_m = [0.2, 0.8]", "x_m = [0.6, 1.2]")
-            .replace("translation_m = [0.5, 0.0, 0.95]", "translation_m = [0.9, 0.0, 0.95]");
+            .replace("x_m = [0.15, 0.85]", "x_m = [0.55, 1.25]")
+            .replace("translation_m = [0.5, 0.0, 1.0]", "translation_m = [0.9, 0.0, 1.0]");
         let e = Calibration::from_toml_str(&text).unwrap_err();
         assert!(matches!(e, CalibError::Unreachable { .. }), "{e}");
         let e = e.to_string();
@@ -752,11 +752,14 @@ pub(crate) mod tests {
             e.starts_with("grasp.min_height_above_table_m: 0.005 m is below safety.min_height_above_table_m"),
             "{e}"
         );
-        let e = err("tcp_offset = [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]", "tcp_offset = [0.0, 0.0, 150.0, 0.0, 0.0, 0.0]");
-        assert!(e.starts_with("tool.tcp_offset: TCP 150.000 m from the flange is implausible"), "{e}");
-        let e = err("y_m = [-0.3, 0.3]", "y_m = [-0.2, 0.3]");
-        assert!(e.starts_with("safety: the envelope x [0.2, 0.8] y [-0.2, 0.3] must contain the workspace"), "{e}");
-        let e = err("z_m = [0.0, 0.6]", "z_m = [0.0, 0.25]");
+        let e = err(
+            "tcp_offset = [0.0, 0.0, 0.145, 0.0, 0.0, 1.5707963267948966]",
+            "tcp_offset = [0.0, 0.0, 145.0, 0.0, 0.0, 1.5707963267948966]",
+        );
+        assert!(e.starts_with("tool.tcp_offset: TCP 145.000 m from the flange is implausible"), "{e}");
+        let e = err("y_m = [-0.65, 0.40]", "y_m = [-0.2, 0.40]");
+        assert!(e.starts_with("safety: the envelope x [0.15, 0.85] y [-0.2, 0.4] must contain the workspace"), "{e}");
+        let e = err("z_m = [0.0, 0.70]", "z_m = [0.0, 0.25]");
         assert_eq!(e, "safety.z_m: max 0.25 m is below the workspace top 0.3 m");
     }
 
