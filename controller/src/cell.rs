@@ -49,6 +49,23 @@ pub enum CellFault {
     MotionTimeout,
 }
 
+impl CellFault {
+    /// snake_case name, as in the records' JSON and the report.
+    pub fn name(self) -> &'static str {
+        match self {
+            CellFault::FrameTimeout => "frame_timeout",
+            CellFault::CameraGone => "camera_gone",
+            CellFault::ModelRuntime => "model_runtime",
+            CellFault::NoAction => "no_action",
+            CellFault::Unplannable => "unplannable",
+            CellFault::GripperFault => "gripper_fault",
+            CellFault::ProtectiveStop => "protective_stop",
+            CellFault::DeviceLink => "device_link",
+            CellFault::MotionTimeout => "motion_timeout",
+        }
+    }
+}
+
 /// Ground truth of one attempt, when the device can tell (the MuJoCo twin).
 #[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct AttemptTruth {
@@ -98,6 +115,13 @@ pub struct AttemptRecord {
     pub picture: Option<String>,
 }
 
+impl AttemptRecord {
+    fn set_fault(&mut self, fault: CellFault, message: String) {
+        self.fault = Some(fault);
+        self.fault_message = Some(message);
+    }
+}
+
 /// Why an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -107,6 +131,19 @@ pub enum EpisodeEnd {
     Stuck,
     NothingGraspable,
     Stopped,
+}
+
+impl EpisodeEnd {
+    /// snake_case name, as in the records' JSON and the report.
+    pub fn name(self) -> &'static str {
+        match self {
+            EpisodeEnd::Cleared => "cleared",
+            EpisodeEnd::AttemptLimit => "attempt_limit",
+            EpisodeEnd::Stuck => "stuck",
+            EpisodeEnd::NothingGraspable => "nothing_graspable",
+            EpisodeEnd::Stopped => "stopped",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -329,10 +366,6 @@ impl Supervisor {
             wall_s: 0.0,
             picture: None,
         };
-        let fail = |rec: &mut AttemptRecord, f: CellFault, msg: String| {
-            rec.fault = Some(f);
-            rec.fault_message = Some(msg);
-        };
         if self.oracle {
             return self.run_oracle_attempt(rec, start);
         }
@@ -340,18 +373,18 @@ impl Supervisor {
             Ok(p) => p,
             Err((f @ CellFault::Unplannable, msg)) => {
                 tracing::warn!("fault unplannable: {msg}; no motion, counted as a failed attempt");
-                fail(&mut rec, f, msg);
+                rec.set_fault(f, msg);
                 rec.wall_s = start.elapsed().as_secs_f64();
                 return (rec, None);
             }
             Err((f @ CellFault::NoAction, msg)) => {
                 tracing::info!("{msg}: ending the episode");
-                fail(&mut rec, f, msg);
+                rec.set_fault(f, msg);
                 return (rec, None);
             }
             Err((f, msg)) => {
                 tracing::error!(fault = ?f, "{msg}; stopping in the safe state (arm home, no motion)");
-                fail(&mut rec, f, msg);
+                rec.set_fault(f, msg);
                 return (rec, Some(f));
             }
         };
@@ -378,19 +411,19 @@ impl Supervisor {
         let oracle = match self.truth.as_mut().map(|t| t.oracle_grasp()) {
             Some(Ok(c)) => c,
             Some(Err(e)) => {
-                rec.fault = Some(CellFault::DeviceLink);
-                rec.fault_message = Some(format!("scripted policy failed: {e:#}"));
+                rec.set_fault(CellFault::DeviceLink, format!("scripted policy failed: {e:#}"));
                 return (rec, Some(CellFault::DeviceLink));
             }
             None => {
-                rec.fault = Some(CellFault::NoAction);
-                rec.fault_message = Some("the scripted policy needs a device with ground truth (the twin)".into());
+                rec.set_fault(
+                    CellFault::NoAction,
+                    "the scripted policy needs a device with ground truth (the twin)".into(),
+                );
                 return (rec, Some(CellFault::NoAction));
             }
         };
         let Some(command) = oracle else {
-            rec.fault = Some(CellFault::NoAction);
-            rec.fault_message = Some("scripted policy: nothing left to grasp".into());
+            rec.set_fault(CellFault::NoAction, "scripted policy: nothing left to grasp".into());
             return (rec, None);
         };
         rec.selection = Some("oracle");
@@ -406,20 +439,16 @@ impl Supervisor {
         start: Instant,
     ) -> (AttemptRecord, Option<CellFault>) {
         let attempt = rec.attempt;
-        let fail = |rec: &mut AttemptRecord, f: CellFault, msg: String| {
-            rec.fault = Some(f);
-            rec.fault_message = Some(msg);
-        };
         if let Some(truth) = self.truth.as_mut()
             && let Err(e) = truth.begin_attempt(&command)
         {
             let msg = format!("device refused to start the attempt: {e:#}");
             tracing::error!("fault device_link: {msg}; stopping");
-            fail(&mut rec, CellFault::DeviceLink, msg);
+            rec.set_fault(CellFault::DeviceLink, msg);
             return (rec, Some(CellFault::DeviceLink));
         }
         if self.motion_tx.send(MotionJob::Grasp { attempt, command }).is_err() {
-            fail(&mut rec, CellFault::DeviceLink, "motion thread is gone".into());
+            rec.set_fault(CellFault::DeviceLink, "motion thread is gone".into());
             return (rec, Some(CellFault::DeviceLink));
         }
         let done = match self.wait_motion() {
@@ -427,12 +456,12 @@ impl Supervisor {
             Ok(d) => {
                 let msg = format!("motion side answered attempt {} while {attempt} was running", d.attempt);
                 tracing::error!("fault device_link: {msg}; stopping");
-                fail(&mut rec, CellFault::DeviceLink, msg);
+                rec.set_fault(CellFault::DeviceLink, msg);
                 return (rec, Some(CellFault::DeviceLink));
             }
             Err((f, msg)) => {
                 tracing::error!("fault {f:?}: {msg}; stopping");
-                fail(&mut rec, f, msg);
+                rec.set_fault(f, msg);
                 return (rec, Some(f));
             }
         };
@@ -444,10 +473,10 @@ impl Supervisor {
                 rec.report = Some(report.clone());
                 if let Some(fault) = &report.fault {
                     let kind = if fault.protective_stop { CellFault::ProtectiveStop } else { CellFault::GripperFault };
-                    fail(&mut rec, kind, format!("{} during {}", fault.message, fault.phase));
+                    rec.set_fault(kind, format!("{} during {}", fault.message, fault.phase));
                 }
             }
-            Err(e) => fail(&mut rec, CellFault::DeviceLink, e.clone()),
+            Err(e) => rec.set_fault(CellFault::DeviceLink, e.clone()),
         }
         if let Some(truth) = self.truth.as_mut() {
             match truth.end_attempt() {

@@ -138,32 +138,6 @@ fn mean(values: &[f64]) -> Option<f64> {
     (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
 }
 
-/// snake_case name of a fault, as in the records' JSON.
-fn fault_name(f: CellFault) -> &'static str {
-    match f {
-        CellFault::FrameTimeout => "frame_timeout",
-        CellFault::CameraGone => "camera_gone",
-        CellFault::ModelRuntime => "model_runtime",
-        CellFault::NoAction => "no_action",
-        CellFault::Unplannable => "unplannable",
-        CellFault::GripperFault => "gripper_fault",
-        CellFault::ProtectiveStop => "protective_stop",
-        CellFault::DeviceLink => "device_link",
-        CellFault::MotionTimeout => "motion_timeout",
-    }
-}
-
-/// snake_case name of an episode end, as in the records' JSON.
-fn end_name(e: EpisodeEnd) -> &'static str {
-    match e {
-        EpisodeEnd::Cleared => "cleared",
-        EpisodeEnd::AttemptLimit => "attempt_limit",
-        EpisodeEnd::Stuck => "stuck",
-        EpisodeEnd::NothingGraspable => "nothing_graspable",
-        EpisodeEnd::Stopped => "stopped",
-    }
-}
-
 /// Per-episode tallies from the attempt records.
 #[derive(Default)]
 struct EpisodeTally {
@@ -195,15 +169,15 @@ pub fn summarize(episodes: &[EpisodeRecord], attempts: &[AttemptRecord]) -> RunS
             tally.last = Some((a.attempt, a.truth.as_ref().map(|t| t.objects_remaining)));
         }
         if let Some(f) = a.fault {
-            *faults.entry(fault_name(f)).or_insert(0) += 1;
+            *faults.entry(f.name()).or_insert(0) += 1;
         }
     }
     let mut stop_faults = BTreeMap::new();
     let mut episode_ends = BTreeMap::new();
     for e in episodes {
-        *episode_ends.entry(end_name(e.end)).or_insert(0) += 1;
+        *episode_ends.entry(e.end.name()).or_insert(0) += 1;
         if let Some(f) = e.stop_fault {
-            *stop_faults.entry(fault_name(f)).or_insert(0) += 1;
+            *stop_faults.entry(f.name()).or_insert(0) += 1;
         }
     }
 
@@ -954,14 +928,14 @@ fn episodes_section(h: &mut String, episodes: &[EpisodeRecord]) -> fmt::Result {
             _ => "",
         };
         let objects = e.objects_at_start.map_or("–".to_string(), |n| n.to_string());
-        let stop = e.stop_fault.map_or(String::new(), |f| format!("<span class=\"fault\">{}</span>", fault_name(f)));
+        let stop = e.stop_fault.map_or(String::new(), |f| format!("<span class=\"fault\">{}</span>", f.name()));
         writeln!(
             h,
             "<tr><td>{}</td><td>{}</td><td>{objects}</td><td class=\"l{end_class}\">{}</td><td>{}</td><td>{}</td>\
              <td>{}</td><td class=\"l\">{stop}</td></tr>",
             e.episode,
             e.seed,
-            end_name(e.end),
+            e.end.name(),
             e.attempts,
             e.successes,
             e.collisions
@@ -1034,7 +1008,7 @@ fn attempts_section(h: &mut String, attempts: &[AttemptRecord], picture_exists: 
         }
         write!(h, "<td class=\"l\">")?;
         if let Some(f) = a.fault {
-            write!(h, "<span class=\"fault\">{}</span>", fault_name(f))?;
+            write!(h, "<span class=\"fault\">{}</span>", f.name())?;
             if !counted {
                 write!(h, " (not an attempt)")?;
             }
@@ -1263,11 +1237,11 @@ mod tests {
             DeviceLink,
             MotionTimeout,
         ] {
-            assert_eq!(serde_json::to_value(f).unwrap(), fault_name(f), "{f:?}");
+            assert_eq!(serde_json::to_value(f).unwrap(), f.name(), "{f:?}");
         }
         use EpisodeEnd::*;
         for e in [Cleared, AttemptLimit, Stuck, NothingGraspable, Stopped] {
-            assert_eq!(serde_json::to_value(e).unwrap(), end_name(e), "{e:?}");
+            assert_eq!(serde_json::to_value(e).unwrap(), e.name(), "{e:?}");
         }
     }
 
