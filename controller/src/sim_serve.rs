@@ -37,8 +37,8 @@ pub struct ServeOptions {
     pub connections: Option<u32>,
     /// Fault injection: stop the camera after this many frames.
     pub camera_frames: Option<u64>,
-    /// Fault injection: every k-th frame has no valid depth.
-    pub zero_depth_every: Option<u64>,
+    /// Fault injection: only every k-th frame has valid depth.
+    pub valid_depth_every: Option<u64>,
 }
 
 struct TwinServer {
@@ -125,7 +125,7 @@ pub fn serve(opts: &ServeOptions) -> anyhow::Result<()> {
             service: opts.service.clone(),
             rate_hz: opts.camera_fps,
             max_frames: opts.camera_frames,
-            zero_depth_every: opts.zero_depth_every,
+            valid_depth_every: opts.valid_depth_every,
             ..Default::default()
         };
         std::thread::Builder::new().name("sim-camera".into()).spawn(move || {

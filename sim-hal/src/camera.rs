@@ -251,9 +251,11 @@ pub struct PublisherConfig {
     pub camera: CameraOptions,
     /// Stop after this many frames (`None`: until `stop`).
     pub max_frames: Option<u64>,
-    /// Fault injection: every k-th frame goes out with no valid depth (a sensor dropout),
-    /// for tests of the controller's frame validation.
-    pub zero_depth_every: Option<u64>,
+    /// Fault injection: only every k-th frame has valid depth, the others go out with none
+    /// (sensor dropouts), for tests of the controller's frame validation. Mostly-bad makes
+    /// a test that must see a dropout deterministic in practice: the controller reads only
+    /// the newest frame, so sparse dropouts can all be skipped.
+    pub valid_depth_every: Option<u64>,
 }
 
 impl Default for PublisherConfig {
@@ -263,7 +265,7 @@ impl Default for PublisherConfig {
             rate_hz: 30.0,
             camera: CameraOptions::default(),
             max_frames: None,
-            zero_depth_every: None,
+            valid_depth_every: None,
         }
     }
 }
@@ -297,7 +299,7 @@ pub fn run_camera_publisher(cell: &SimCell, config: &PublisherConfig, stop: &Ato
         camera.render_top()?;
         let capture = monotonic_now_ns();
         let mut result = Ok(());
-        let dropout = config.zero_depth_every.is_some_and(|k| k > 0 && (stats.frames + 1) % k == 0);
+        let dropout = config.valid_depth_every.is_some_and(|k| k > 1 && (stats.frames + 1) % k != 0);
         publisher.publish_with(|frame| {
             result = camera.write_frame(frame, capture);
             if dropout {

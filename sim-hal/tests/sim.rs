@@ -304,7 +304,7 @@ fn camera_publishes_frames_on_iceoryx2() {
         rate_hz: 50.0,
         camera: CameraOptions { checksum: true, ..Default::default() },
         max_frames: Some(5),
-        zero_depth_every: None,
+        valid_depth_every: None,
     };
     let publisher_cell = cell.clone();
     let handle = std::thread::spawn(move || hpsg_sim::run_camera_publisher(&publisher_cell, &config, &stop));

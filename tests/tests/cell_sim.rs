@@ -118,8 +118,8 @@ fn a_calibration_the_arm_cannot_reach_is_refused_before_anything_moves() {
 #[test]
 fn frames_without_valid_depth_are_rejected_and_the_loop_carries_on() {
     let dir = tempfile::tempdir().unwrap();
-    // Every 3rd frame of the twin's camera is a sensor dropout (no valid depth).
-    let out = sim(&["--max-attempts", "3", "--zero-depth-every", "3", "--no-pictures"], dir.path());
+    // Only every 3rd frame of the twin's camera has depth; the others are sensor dropouts.
+    let out = sim(&["--max-attempts", "3", "--valid-depth-every", "3", "--no-pictures"], dir.path());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     let r = read_report(dir.path());

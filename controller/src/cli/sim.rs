@@ -54,9 +54,9 @@ pub struct SimArgs {
     /// Twin fault injection (tests): the camera stops after this many frames.
     #[arg(long, hide = true)]
     pub camera_frames: Option<u64>,
-    /// Twin fault injection (tests): every k-th frame has no valid depth.
+    /// Twin fault injection (tests): only every k-th frame has valid depth.
     #[arg(long, hide = true)]
-    pub zero_depth_every: Option<u64>,
+    pub valid_depth_every: Option<u64>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -83,9 +83,9 @@ pub struct ServeArgs {
     /// process died).
     #[arg(long)]
     pub camera_frames: Option<u64>,
-    /// Fault injection: every k-th frame goes out with no valid depth.
+    /// Fault injection: only every k-th frame has valid depth.
     #[arg(long)]
-    pub zero_depth_every: Option<u64>,
+    pub valid_depth_every: Option<u64>,
 }
 
 #[derive(Debug, Args)]
@@ -153,7 +153,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
             camera_fps: s.camera_fps,
             connections: s.connections,
             camera_frames: s.camera_frames,
-            zero_depth_every: s.zero_depth_every,
+            valid_depth_every: s.valid_depth_every,
         })?;
         return Ok(ExitCode::SUCCESS);
     }
@@ -186,7 +186,9 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
         .args(["sim", "serve", "--scenario", &scenario, "--service", &service, "--connections", "1"])
         .args(["--camera-fps", &sim.camera_fps.to_string()])
         .args(args.camera_frames.map(|n| vec!["--camera-frames".to_string(), n.to_string()]).unwrap_or_default())
-        .args(args.zero_depth_every.map(|k| vec!["--zero-depth-every".to_string(), k.to_string()]).unwrap_or_default())
+        .args(
+            args.valid_depth_every.map(|k| vec!["--valid-depth-every".to_string(), k.to_string()]).unwrap_or_default(),
+        )
         .stdout(Stdio::piped())
         .spawn()
         .context("starting the twin process")?;
