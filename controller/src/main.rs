@@ -9,6 +9,8 @@
 //! one clear line per failure. Logs go to stderr through `tracing` (`RUST_LOG` to filter);
 //! machine-readable results go to stdout.
 
+#[cfg(test)]
+mod alloc_count;
 mod cell;
 mod cli;
 mod config;

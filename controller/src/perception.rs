@@ -295,3 +295,97 @@ impl Perception {
         }))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::alloc_count::allocations_in;
+    use hpsg_hal::frame::RgbdFrame;
+    use hpsg_hal::transport::{FramePublisher, PublisherOptions};
+    use hpsg_models::contract::ModelKind;
+    use hpsg_models::runtime::RuntimeConfig;
+    use hpsg_sim::env::{EnvConfig, SimEnv};
+    use std::path::Path;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    fn repo(path: &str) -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
+    }
+
+    /// DESIGN §3: a steady-state cycle (receive → validate → heightmap → pre → infer →
+    /// post → select → pose) makes no heap allocation. A camera thread republishes one
+    /// rendered twin frame with fresh sequence numbers and capture times over real
+    /// iceoryx2; the perception side runs on this thread, counted.
+    #[test]
+    fn steady_state_perception_cycles_do_not_allocate() {
+        let mut env = SimEnv::new(EnvConfig::default()).unwrap();
+        env.reset(2).unwrap();
+        let mut rendered = RgbdFrame::new_boxed();
+        env.observe(&mut rendered).unwrap();
+        drop(env);
+
+        let service = format!("hpsg/test/alloc/{}", std::process::id());
+        let stop = Arc::new(AtomicBool::new(false));
+        let camera = {
+            let (service, stop) = (service.clone(), Arc::clone(&stop));
+            std::thread::spawn(move || {
+                let mut publisher = FramePublisher::create(&service, &PublisherOptions::default()).unwrap();
+                while !stop.load(Ordering::Relaxed) {
+                    publisher
+                        .publish_with(|frame| {
+                            frame.header = rendered.header;
+                            frame.header.capture_time_ns = monotonic_now_ns();
+                            frame.color_used_mut().copy_from_slice(rendered.color_used());
+                            frame.depth_used_mut().copy_from_slice(rendered.depth_used());
+                        })
+                        .unwrap();
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            })
+        };
+
+        let calibration = Calibration::from_file(repo("calib/cells/sim.toml")).unwrap();
+        let pipeline =
+            Pipeline::load(&repo("models/shipped/reference-fcn.onnx"), ModelKind::Policy, &RuntimeConfig::default())
+                .unwrap();
+        // Budgets far above anything a loaded CI machine takes: a stale cycle would be
+        // retried (and logged), which is not the steady state under test.
+        let b = 60_000.0;
+        let budgets =
+            StageBudgets { validate: b, heightmap: b, preprocess: b, infer: b, postprocess: b, select: b, pose: b };
+        let mut perception = Perception::new(
+            &service,
+            FrameLimits { max_age_ms: 60_000.0, ..FrameLimits::default() },
+            calibration,
+            pipeline,
+            budgets,
+            Duration::from_secs(30),
+            7,
+        )
+        .unwrap();
+        let req = PerceptionRequest { not_before_ns: 0, joints: hpsg_sim::HOME_JOINTS, epsilon: 0.0 };
+        // Warm-up: first-use growth of buffers, ORT's arena, iceoryx2's lazy set-up.
+        for _ in 0..3 {
+            perception.perceive(&req).unwrap();
+        }
+        let cycles = 10;
+        let (planned, allocations) = allocations_in(|| {
+            let mut planned = 0u32;
+            for _ in 0..cycles {
+                if perception.perceive(&req).is_ok() {
+                    planned += 1;
+                }
+            }
+            planned
+        });
+        stop.store(true, Ordering::Relaxed);
+        camera.join().unwrap();
+        assert_eq!(planned, cycles, "every cycle planned a grasp");
+        assert!(perception.counters.cycles >= u64::from(cycles) + 3);
+        assert_eq!(allocations, 0, "{allocations} heap allocations in {cycles} steady-state cycles");
+        // The counter itself works: one Vec is one allocation.
+        let (_, control) = allocations_in(|| std::hint::black_box(vec![0u8; 64]));
+        assert_eq!(control, 1);
+    }
+}

@@ -12,6 +12,12 @@
 //!   `sim_oracle_grasp` → a scripted grasp from ground-truth poses (or null),
 //!   `sim_front_png {path}` → a front-view picture for humans.
 //!
+//! Fault injection for hardware-in-the-loop tests (`--inject KIND@ATTEMPT`, repeatable):
+//! `protective-stop@N` latches a protective stop as the N-th attempt (counted over the
+//! process) starts its descent; `gripper-fault@N` makes the gripper report 0x0E
+//! (over-current) as the N-th attempt starts closing. Both then behave like the real
+//! devices: refusing commands until the stop is cleared / the gripper re-activated.
+//!
 //! The first line on stdout is `{"listening": "127.0.0.1:PORT", "service": "…"}` so a
 //! parent process (`hpsg sim`, the tests) can connect.
 
@@ -39,13 +45,91 @@ pub struct ServeOptions {
     pub camera_frames: Option<u64>,
     /// Fault injection: only every k-th frame has valid depth.
     pub valid_depth_every: Option<u64>,
+    /// Device faults to inject during given attempts.
+    pub inject: Vec<Injection>,
 }
+
+/// Which device fault an [`Injection`] raises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InjectedFault {
+    /// The arm latches a protective stop at the start of the descent.
+    ProtectiveStop,
+    /// The gripper reports over-current (0x0E) at the start of the close.
+    GripperFault,
+}
+
+/// A device fault raised during the `attempt`-th attempt (1-based, over the twin process).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Injection {
+    pub fault: InjectedFault,
+    pub attempt: u32,
+}
+
+impl std::str::FromStr for Injection {
+    type Err = String;
+    /// `protective-stop@3`, `gripper-fault@1`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let usage = || format!("'{s}': expected KIND@ATTEMPT with KIND protective-stop or gripper-fault");
+        let (kind, attempt) = s.split_once('@').ok_or_else(usage)?;
+        let fault = match kind {
+            "protective-stop" => InjectedFault::ProtectiveStop,
+            "gripper-fault" => InjectedFault::GripperFault,
+            _ => return Err(usage()),
+        };
+        let attempt: u32 = attempt.parse().map_err(|_| usage())?;
+        if attempt == 0 {
+            return Err(format!("'{s}': attempts count from 1"));
+        }
+        Ok(Self { fault, attempt })
+    }
+}
+
+impl std::fmt::Display for Injection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let kind = match self.fault {
+            InjectedFault::ProtectiveStop => "protective-stop",
+            InjectedFault::GripperFault => "gripper-fault",
+        };
+        write!(f, "{kind}@{}", self.attempt)
+    }
+}
+
+/// The code an injected protective stop reports (`ProtectiveStopCause::Other`).
+pub const INJECTED_STOP_CODE: i32 = 9001;
 
 struct TwinServer {
     env: SimEnv,
     arm: SimArm,
     gripper: SimGripper,
     attempt: Option<ExternalAttempt>,
+    /// Attempts begun since the process started (1-based number of the current one).
+    attempts_begun: u32,
+    inject: Vec<Injection>,
+}
+
+impl TwinServer {
+    /// Raise the injected fault planned for this attempt and `phase`, once.
+    fn maybe_inject(&mut self, phase: GraspPhase) {
+        let due = |i: &Injection| {
+            i.attempt == self.attempts_begun
+                && matches!(
+                    (i.fault, phase),
+                    (InjectedFault::ProtectiveStop, GraspPhase::Descend)
+                        | (InjectedFault::GripperFault, GraspPhase::Close)
+                )
+        };
+        let Some(k) = self.inject.iter().position(due) else { return };
+        let injection = self.inject.remove(k);
+        tracing::warn!(%injection, "fault injection: raising a device fault");
+        match injection.fault {
+            InjectedFault::ProtectiveStop => {
+                self.env.cell().inject_protective_stop(INJECTED_STOP_CODE);
+            }
+            InjectedFault::GripperFault => {
+                self.env.cell().inject_gripper_fault(hpsg_hal::devices::GripperFault::Overcurrent);
+            }
+        }
+    }
 }
 
 impl DeviceServer for TwinServer {
@@ -65,6 +149,7 @@ impl DeviceServer for TwinServer {
         if let Some(a) = self.attempt.as_mut() {
             a.phase(phase);
         }
+        self.maybe_inject(phase);
     }
     fn handle_extension(&mut self, name: &str, args: serde_json::Value) -> Result<serde_json::Value, String> {
         match name {
@@ -80,6 +165,7 @@ impl DeviceServer for TwinServer {
                 let a =
                     self.env.begin_external_attempt(&command).map_err(|e| format!("cannot start the attempt: {e}"))?;
                 self.attempt = Some(a);
+                self.attempts_begun += 1;
                 Ok(serde_json::Value::Null)
             }
             "sim_end_attempt" => {
@@ -153,7 +239,14 @@ pub fn serve(opts: &ServeOptions) -> anyhow::Result<()> {
         out.flush()?;
     }
     tracing::info!(%addr, service = %opts.service, "MuJoCo twin ready");
-    let mut server = TwinServer { arm: cell.arm(), gripper: cell.gripper(), env, attempt: None };
+    let mut server = TwinServer {
+        arm: cell.arm(),
+        gripper: cell.gripper(),
+        env,
+        attempt: None,
+        attempts_begun: 0,
+        inject: opts.inject.clone(),
+    };
     let mut served = 0;
     while !stop.load(Ordering::Relaxed) && opts.connections.is_none_or(|n| served < n) {
         match listener.accept() {

@@ -24,8 +24,8 @@
 //! [`RemoteDevices::call_extension`] and [`DeviceServer::handle_extension`].
 
 use crate::devices::{
-    Arm, ArmError, ArmState, GraspPhase, Gripper, GripperCommand, GripperError, GripperStatus, MoveEnd, MoveOptions,
-    MoveReport, PathKind, ProtectiveStop,
+    Arm, ArmError, ArmState, GraspPhase, Gripper, GripperCommand, GripperError, GripperFault, GripperStatus, MoveEnd,
+    MoveOptions, MoveReport, PathKind, ProtectiveStop,
 };
 use crate::geometry::{Pose, UrPose};
 use crate::kinematics::Joints;
@@ -120,6 +120,9 @@ pub struct WireError {
     pub protective_stop: Option<ProtectiveStop>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub timeout_s: Option<f64>,
+    /// `gFLT` of a gripper fault, so the client sees the same [`GripperError::Fault`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gripper_fault: Option<u8>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -187,7 +190,7 @@ fn arm_wire_error(e: &ArmError) -> WireError {
         ArmError::Timeout { timeout_s } => ("timeout", None, Some(*timeout_s)),
         _ => ("arm", None, None),
     };
-    WireError { kind: kind.into(), message: e.to_string(), protective_stop, timeout_s }
+    WireError { kind: kind.into(), message: e.to_string(), protective_stop, timeout_s, gripper_fault: None }
 }
 
 fn arm_error_of(w: WireError) -> ArmError {
@@ -203,13 +206,18 @@ fn gripper_wire_error(e: &GripperError) -> WireError {
         GripperError::Timeout { timeout_s } => Some(*timeout_s),
         _ => None,
     };
-    WireError { kind: "gripper".into(), message: e.to_string(), protective_stop: None, timeout_s }
+    let gripper_fault = match e {
+        GripperError::Fault(f) => Some(f.code()),
+        _ => None,
+    };
+    WireError { kind: "gripper".into(), message: e.to_string(), protective_stop: None, timeout_s, gripper_fault }
 }
 
 fn gripper_error_of(w: WireError) -> GripperError {
-    match w.timeout_s {
-        Some(timeout_s) => GripperError::Timeout { timeout_s },
-        None => GripperError::Communication(format!("device refused: {}", w.message)),
+    match (w.timeout_s, w.gripper_fault) {
+        (Some(timeout_s), _) => GripperError::Timeout { timeout_s },
+        (None, Some(code)) => GripperError::Fault(GripperFault::from_code(code)),
+        (None, None) => GripperError::Communication(format!("device refused: {}", w.message)),
     }
 }
 
@@ -518,7 +526,7 @@ pub trait DeviceServer {
 }
 
 fn bad(message: String) -> WireError {
-    WireError { kind: "bad_request".into(), message, protective_stop: None, timeout_s: None }
+    WireError { kind: "bad_request".into(), message, protective_stop: None, timeout_s: None, gripper_fault: None }
 }
 
 /// Handle one request on `server`.
@@ -561,7 +569,13 @@ fn dispatch<S: DeviceServer>(server: &mut S, request: Request) -> Result<Reply, 
             Ok(Reply::Done)
         }
         Request::Extension { name, args } => server.handle_extension(&name, args).map(Reply::Extension).map_err(|m| {
-            Box::new(WireError { kind: "extension".into(), message: m, protective_stop: None, timeout_s: None })
+            Box::new(WireError {
+                kind: "extension".into(),
+                message: m,
+                protective_stop: None,
+                timeout_s: None,
+                gripper_fault: None,
+            })
         }),
     }
 }
@@ -614,7 +628,7 @@ pub fn bind(addr: &str) -> Result<TcpListener, LinkError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::devices::{ActivationStatus, GripperFault, MotionLimits, ObjectDetection, ProtectiveStopCause};
+    use crate::devices::{ActivationStatus, MotionLimits, ObjectDetection, ProtectiveStopCause};
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -738,6 +752,20 @@ mod tests {
             serve_connection(&mut dev, stream, Duration::from_millis(20), &|| stop2.load(Ordering::Relaxed)).unwrap();
         });
         (addr, stop, handle)
+    }
+
+    #[test]
+    fn gripper_faults_cross_the_wire_as_faults() {
+        for e in [
+            GripperError::Fault(GripperFault::Overcurrent),
+            GripperError::Fault(GripperFault::Other(0x42)),
+            GripperError::Timeout { timeout_s: 6.0 },
+        ] {
+            let json = serde_json::to_string(&gripper_wire_error(&e)).unwrap();
+            assert_eq!(gripper_error_of(serde_json::from_str(&json).unwrap()), e, "{json}");
+        }
+        let other = gripper_error_of(gripper_wire_error(&GripperError::NotActivated));
+        assert!(matches!(other, GripperError::Communication(m) if m.contains("not activated")));
     }
 
     #[test]

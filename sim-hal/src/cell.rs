@@ -203,6 +203,24 @@ impl SimCell {
         SimGripper { cell: self.clone() }
     }
 
+    /// Fault injection (hardware-in-the-loop tests): latch a protective stop now, as the
+    /// UR controller does on an external stop request or a safety-limit violation. The
+    /// arm holds its joints and refuses motions until the stop is cleared.
+    pub fn inject_protective_stop(&self, code: i32) -> ProtectiveStop {
+        self.lock().protective_stop(ProtectiveStopCause::Other { code })
+    }
+
+    /// Fault injection: the gripper reports `fault` (e.g. 0x0E over-current), holds its
+    /// fingers and refuses actions until re-activated.
+    pub fn inject_gripper_fault(&self, fault: GripperFault) {
+        let mut w = self.lock();
+        let (q, _) = w.finger();
+        w.gripper.target = q;
+        w.gripper.setpoint = q;
+        w.gripper.object = ObjectDetection::AtPosition;
+        w.gripper.fault = fault;
+    }
+
     /// Save the full state.
     pub fn snapshot(&self) -> Snapshot {
         Snapshot { state: self.lock().save() }
@@ -595,7 +613,7 @@ fn gripper_status(w: &World) -> GripperStatus {
     GripperStatus {
         activation: w.gripper.activation,
         object: w.gripper.object,
-        fault: GripperFault::None,
+        fault: w.gripper.fault,
         requested_position: w.gripper.requested,
         position: (q / crate::world::FINGER_CLOSED_RAD).clamp(0.0, 1.0),
     }
@@ -626,6 +644,9 @@ impl Gripper for SimGripper {
         command.validate()?;
         {
             let mut w = self.cell.lock();
+            if w.gripper.fault.is_fault() {
+                return Err(GripperError::Fault(w.gripper.fault));
+            }
             if w.gripper.activation != ActivationStatus::Activated {
                 return Err(GripperError::NotActivated);
             }

@@ -11,7 +11,9 @@
 use crate::error::SimError;
 use crate::objects::ObjectSpec;
 use crate::scene::{self, ARM_JOINTS, DriveMode, GRIPPER_KP, GRIPPER_MAX_TORQUE, SERVO_KP, SERVO_KV, SceneConfig};
-use hpsg_hal::devices::{ActivationStatus, GraspPhase, ObjectDetection, ProtectiveStop, ProtectiveStopCause};
+use hpsg_hal::devices::{
+    ActivationStatus, GraspPhase, GripperFault, ObjectDetection, ProtectiveStop, ProtectiveStopCause,
+};
 use hpsg_hal::geometry::{Isometry3, Pose, pose_distance};
 use hpsg_hal::kinematics::{Joints, UrParams};
 use mujoco_rs::prelude::*;
@@ -184,6 +186,9 @@ pub(crate) struct GripperServo {
     /// Direction of the current motion (true: closing).
     pub closing: bool,
     pub stalled_for: f64,
+    /// `gFLT`. A fault (only ever injected: the twin has no over-current or supply model)
+    /// holds the fingers and refuses actions until the gripper is re-activated.
+    pub fault: GripperFault,
 }
 
 impl GripperServo {
@@ -199,6 +204,7 @@ impl GripperServo {
             object: ObjectDetection::AtPosition,
             closing: false,
             stalled_for: 0.0,
+            fault: GripperFault::None,
         }
     }
 
@@ -586,6 +592,11 @@ impl World {
 
     /// Begin activation (the real gripper takes a moment and moves its fingers once).
     pub fn activate_gripper(&mut self) {
+        // As on the 2F-85, re-activation is what clears a fault (rACT 0 -> 1).
+        if self.gripper.fault.is_fault() {
+            self.gripper.fault = GripperFault::None;
+            self.gripper.activation = ActivationStatus::Reset;
+        }
         if self.gripper.activation == ActivationStatus::Reset {
             self.gripper.activation = ActivationStatus::Activating;
             self.gripper.activation_done_at = self.time() + ACTIVATION_TIME_S;

@@ -148,3 +148,51 @@ fn the_scripted_policy_clears_objects_through_the_real_motion_path() {
     assert!(dir.path().join("episode-000-front.png").is_file());
     assert!(stdout.contains("truth: success"), "{stdout}");
 }
+
+/// Attempts of a report with their fault names (`None` for a clean attempt).
+fn attempt_faults(r: &serde_json::Value) -> Vec<Option<String>> {
+    r["attempts"].as_array().unwrap().iter().map(|a| a["fault"].as_str().map(String::from)).collect()
+}
+
+#[test]
+fn a_protective_stop_and_a_gripper_fault_are_recovered_and_the_episode_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    // The twin latches a protective stop as attempt 1 descends and makes the gripper report
+    // over-current as attempt 2 closes. The oracle policy makes every attempt reach the
+    // devices, so both faults really happen.
+    let args = ["--policy", "oracle", "--max-attempts", "4", "--seed", "1", "--no-pictures"];
+    let out = sim(&[&args[..], &["--inject", "protective-stop@1", "--inject", "gripper-fault@2"]].concat(), dir.path());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "one protective stop per episode is recovered:\n{stderr}");
+    let r = read_report(dir.path());
+    let faults = attempt_faults(&r);
+    assert_eq!(faults.len(), 4, "the episode went on to its attempt limit: {faults:?}");
+    assert_eq!(faults[0].as_deref(), Some("protective_stop"), "{faults:?}");
+    assert_eq!(faults[1].as_deref(), Some("gripper_fault"), "{faults:?}");
+    let attempts = r["attempts"].as_array().unwrap();
+    assert!(attempts[0]["fault_message"].as_str().unwrap().contains("descend"), "{}", attempts[0]);
+    assert!(attempts[1]["fault_message"].as_str().unwrap().to_lowercase().contains("overcurrent"), "{}", attempts[1]);
+    // Neither faulted attempt picked anything; after recovery the cell grasps again.
+    assert!(attempts[..2].iter().all(|a| a["truth"]["success"] == false), "{r}");
+    assert!(faults[2..].iter().all(Option::is_none), "{faults:?}");
+    assert!(attempts[2..].iter().any(|a| a["truth"]["success"] == true), "no success after recovery: {r}");
+    assert!(stderr.contains("clearing it and retreating home"), "{stderr}");
+    assert!(stderr.contains("re-activating the gripper"), "{stderr}");
+    assert_eq!(r["safety"]["envelope_refusals"], 0);
+}
+
+#[test]
+fn a_second_protective_stop_in_an_episode_stops_the_cell() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = ["--policy", "oracle", "--max-attempts", "5", "--seed", "1", "--no-pictures"];
+    let out =
+        sim(&[&args[..], &["--inject", "protective-stop@1", "--inject", "protective-stop@2"]].concat(), dir.path());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(4), "{stderr}");
+    assert!(stderr.contains("second protective stop this episode"), "{stderr}");
+    let r = read_report(dir.path());
+    assert_eq!(attempt_faults(&r), [Some("protective_stop".to_owned()), Some("protective_stop".to_owned())]);
+    let ep = &r["episodes"][0];
+    assert_eq!(ep["end"], "stopped", "{ep}");
+    assert_eq!(ep["stop_fault"], "protective_stop", "{ep}");
+}

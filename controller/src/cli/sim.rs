@@ -2,7 +2,7 @@
 
 use crate::config::CellConfig;
 use crate::run::{RunOptions, require_sim, run_cell};
-use crate::sim_serve::{ServeOptions, serve};
+use crate::sim_serve::{Injection, ServeOptions, serve};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use std::io::{BufRead, BufReader};
@@ -57,6 +57,9 @@ pub struct SimArgs {
     /// Twin fault injection (tests): only every k-th frame has valid depth.
     #[arg(long, hide = true)]
     pub valid_depth_every: Option<u64>,
+    /// Twin fault injection (tests): `protective-stop@N` or `gripper-fault@N` (repeatable).
+    #[arg(long, hide = true)]
+    pub inject: Vec<Injection>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -86,6 +89,10 @@ pub struct ServeArgs {
     /// Fault injection: only every k-th frame has valid depth.
     #[arg(long)]
     pub valid_depth_every: Option<u64>,
+    /// Fault injection: `protective-stop@N` (latched as attempt N descends) or
+    /// `gripper-fault@N` (over-current as attempt N closes); repeatable.
+    #[arg(long)]
+    pub inject: Vec<Injection>,
 }
 
 #[derive(Debug, Args)]
@@ -154,6 +161,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
             connections: s.connections,
             camera_frames: s.camera_frames,
             valid_depth_every: s.valid_depth_every,
+            inject: s.inject,
         })?;
         return Ok(ExitCode::SUCCESS);
     }
@@ -189,6 +197,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
         .args(
             args.valid_depth_every.map(|k| vec!["--valid-depth-every".to_string(), k.to_string()]).unwrap_or_default(),
         )
+        .args(args.inject.iter().flat_map(|i| ["--inject".to_string(), i.to_string()]))
         .stdout(Stdio::piped())
         .spawn()
         .context("starting the twin process")?;

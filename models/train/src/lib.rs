@@ -5,7 +5,8 @@
 //! hpsg-models; the controller never depends on this crate (burn is a large build).
 //!
 //! ```text
-//!  GraspEnv (synthetic blocks; the MuJoCo cell next)        crate::env
+//!  GraspEnv: the MuJoCo cell (render → frame contract →      crate::sim_env
+//!  heightmap → plan_action → grasp primitive) or synthetic   crate::env
 //!     │ heightmap
 //!     ▼
 //!  Agent::act    hpsg-models Preprocessor (8 rotations) → QNet (burn) → Postprocessor
@@ -41,5 +42,6 @@ pub mod replay;
 pub mod reward;
 pub mod run;
 pub mod schedule;
+pub mod sim_env;
 
 pub use crate::error::TrainError;

@@ -50,6 +50,15 @@ enum Command {
         /// Env steps between checkpoints.
         #[arg(long, default_value_t = 500)]
         checkpoint_every: u64,
+        /// Environment: `sim` (the MuJoCo cell) or `synthetic` (fast toy blocks, tests).
+        #[arg(long, default_value = "sim")]
+        env: String,
+        /// Scenario of the sim environment.
+        #[arg(long, default_value = "blocks10")]
+        scenario: String,
+        /// Calibration of the sim cell.
+        #[arg(long, default_value = "calib/cells/sim.toml")]
+        calibration: PathBuf,
         /// Blocks per episode of the synthetic scene.
         #[arg(long, default_value_t = 10)]
         blocks: usize,
@@ -91,6 +100,9 @@ fn main() -> Result<()> {
             depth,
             batch,
             checkpoint_every,
+            env,
+            scenario,
+            calibration,
             blocks,
             eval_every,
             eval_episodes,
@@ -110,7 +122,17 @@ fn main() -> Result<()> {
                 cfg.net.trunk_depth = depth;
                 cfg.dqn.batch_size = batch;
                 cfg.checkpoint_every = checkpoint_every;
-                cfg.env = EnvSpec::Synthetic { blocks };
+                cfg.env = match env.as_str() {
+                    "sim" => EnvSpec::Sim {
+                        scenario,
+                        // Absolute, so `--resume` works from any directory.
+                        calibration: calibration
+                            .canonicalize()
+                            .with_context(|| format!("calibration {}", calibration.display()))?,
+                    },
+                    "synthetic" => EnvSpec::Synthetic { blocks },
+                    other => bail!("unknown --env '{other}' (sim or synthetic)"),
+                };
                 cfg.eval_every = eval_every;
                 cfg.eval_episodes = eval_episodes;
                 Trainer::create(cfg, &out).with_context(|| format!("creating run {}", out.display()))?

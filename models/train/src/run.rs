@@ -60,6 +60,13 @@ pub enum EnvSpec {
         /// Blocks per episode.
         blocks: usize,
     },
+    /// The MuJoCo cell ([`crate::sim_env::SimGraspEnv`]).
+    Sim {
+        /// Scenario name (`blocks10`, `blocks30`, `blocksN`).
+        scenario: String,
+        /// Calibration file of the sim cell (camera, workspace, envelope).
+        calibration: PathBuf,
+    },
 }
 
 /// Everything that determines a run. Written to `config.json`.
@@ -279,6 +286,17 @@ fn make_env(cfg: &RunConfig) -> Result<Box<dyn GraspEnv>, TrainError> {
         EnvSpec::Synthetic { blocks } => {
             Ok(Box::new(SyntheticBlocks::new(cfg.geometry.heightmap_size, blocks, cfg.rules)?))
         }
+        EnvSpec::Sim { ref scenario, ref calibration } => {
+            let env = crate::sim_env::SimGraspEnv::new(scenario, calibration, cfg.rules)?;
+            if env.heightmap_size() != cfg.geometry.heightmap_size {
+                return Err(TrainError::Config(format!(
+                    "the calibration's heightmap is {} cells, the run's geometry {}",
+                    env.heightmap_size(),
+                    cfg.geometry.heightmap_size
+                )));
+            }
+            Ok(Box::new(env))
+        }
     }
 }
 
@@ -497,6 +515,7 @@ impl Trainer {
         let _ = std::fs::remove_dir_all(&dst);
         std::fs::rename(&tmp, &dst).map_err(|e| TrainError::io(&dst, e))?;
         write(&root.join("latest"), name.as_bytes())?;
+        prune_replays(&root, KEEP_REPLAYS)?;
         Ok(dst)
     }
 
@@ -555,6 +574,35 @@ impl Trainer {
             dataset_hash: "none".to_owned(),
         })
     }
+}
+
+/// Checkpoints that keep their replay buffer (the newest ones). Only resume needs the
+/// buffer, and it is by far the largest file (~0.8 MB per transition at 224x224: a
+/// 1000-transition buffer is 800 MB); older checkpoints keep weights, optimiser and
+/// state, so they can still be exported and evaluated.
+pub const KEEP_REPLAYS: usize = 2;
+
+/// Deletes `replay.bin` from all but the newest `keep` checkpoints in `root`.
+fn prune_replays(root: &Path, keep: usize) -> Result<(), TrainError> {
+    let mut steps: Vec<PathBuf> = std::fs::read_dir(root)
+        .map_err(|e| TrainError::io(root, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_dir()
+                && p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("step-") && !n.ends_with(".tmp"))
+        })
+        .collect();
+    // Zero-padded step numbers: lexical order is step order.
+    steps.sort();
+    for dir in steps.iter().rev().skip(keep) {
+        let replay = dir.join("replay.bin");
+        if replay.exists() {
+            std::fs::remove_file(&replay).map_err(|e| TrainError::io(&replay, e))?;
+        }
+    }
+    Ok(())
 }
 
 fn append_line<T: Serialize>(path: &Path, v: &T) -> Result<(), TrainError> {
