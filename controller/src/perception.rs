@@ -138,6 +138,25 @@ impl Perception {
         })
     }
 
+    /// [`Perception::new`] with the cell file's camera settings, budgets and policy seed:
+    /// the one place that turns `[camera]` into frame limits and a timeout.
+    pub fn for_cell(
+        cam: &crate::config::CameraConfig,
+        budgets: StageBudgets,
+        seed: u64,
+        calibration: Calibration,
+        pipeline: Pipeline,
+    ) -> anyhow::Result<Self> {
+        let limits = FrameLimits {
+            max_age_ms: cam.max_frame_age_ms,
+            min_valid_depth_fraction: cam.min_valid_depth_fraction,
+            camera_id: Some(cam.camera_id),
+            ..FrameLimits::default()
+        };
+        let timeout = Duration::from_millis(cam.frame_timeout_ms);
+        Self::new(&cam.service, limits, calibration, pipeline, budgets, timeout, seed)
+    }
+
     pub fn frame_stats(&self) -> &FrameStats {
         self.validator.stats()
     }

@@ -17,7 +17,7 @@ use anyhow::{Context, bail};
 use crossbeam_channel::bounded;
 use hpsg_calib::config::Calibration;
 use hpsg_hal::devices::GraspCommand;
-use hpsg_hal::frame::{FrameLimits, FrameStats};
+use hpsg_hal::frame::FrameStats;
 use hpsg_hal::link::{LinkOptions, RemoteDevices, RemotePhaseObserver, SharedLink};
 use hpsg_models::Pipeline;
 use hpsg_models::contract::ModelKind;
@@ -139,14 +139,7 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
     let perception = std::thread::Builder::new()
         .name("perception".into())
         .spawn(move || -> PerceptionExit {
-            let limits = FrameLimits {
-                max_age_ms: cam.max_frame_age_ms,
-                min_valid_depth_fraction: cam.min_valid_depth_fraction,
-                camera_id: Some(cam.camera_id),
-                ..FrameLimits::default()
-            };
-            let timeout = Duration::from_millis(cam.frame_timeout_ms);
-            let mut p = match Perception::new(&cam.service, limits, calibration, pipeline, budgets, timeout, seed) {
+            let mut p = match Perception::for_cell(&cam, budgets, seed, calibration, pipeline) {
                 Ok(p) => {
                     let _ = ready_tx.send(Ok(()));
                     p

@@ -196,3 +196,28 @@ fn a_second_protective_stop_in_an_episode_stops_the_cell() {
     assert_eq!(ep["end"], "stopped", "{ep}");
     assert_eq!(ep["stop_fault"], "protective_stop", "{ep}");
 }
+
+#[test]
+fn the_perception_benchmark_times_every_stage_of_every_cycle() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("bench.json");
+    let out = ChildGuard::spawn(
+        hpsg().args(["bench", "perception", "--cycles", "12", "--warmup", "2", "--seed", "4", "--out"]).arg(&json),
+    )
+    .wait_output(HANG_GUARD);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(r["cycles"], 12, "{r}");
+    let stages = r["stages"].as_array().unwrap();
+    let stage = |name: &str| stages.iter().find(|s| s["stage"] == name).unwrap_or_else(|| panic!("{name}: {r}"));
+    // Every timed cycle appears in every stage (stale ones too, so at least 12).
+    for name in ["wait", "validate", "heightmap", "preprocess", "infer", "postprocess", "select", "pose"] {
+        assert!(stage(name)["count"].as_u64().unwrap() >= 12, "{name}: {r}");
+    }
+    // End to end includes inference: its median cannot be below inference's.
+    let e2e = stage("frame_to_grasp");
+    assert!(e2e["p50_ms"].as_f64().unwrap() >= stage("infer")["p50_ms"].as_f64().unwrap(), "{r}");
+    assert!(e2e["max_ms"].as_f64().unwrap() >= e2e["p99_ms"].as_f64().unwrap(), "{r}");
+    assert!(stdout.contains("frame_to_grasp"), "{stdout}");
+}

@@ -1,5 +1,6 @@
 //! Argument parsing and dispatch for the `hpsg` binary.
 
+mod bench;
 mod calib;
 mod camera;
 mod demo;
@@ -51,6 +52,9 @@ pub enum Command {
     Run(sim::RunArgs),
     /// Frame-transport demo: a synthetic camera process and a watcher, over iceoryx2.
     Demo(demo::DemoArgs),
+    /// Benchmarks of the running loop (`hpsg bench perception`: frame-to-grasp latency).
+    #[command(subcommand)]
+    Bench(bench::BenchCmd),
 }
 
 pub fn init_tracing(verbose: u8) {
@@ -74,5 +78,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Model(cmd) => model::run(cmd),
         Command::Sim(args) => sim::run_sim(args),
         Command::Run(args) => sim::run_real(args),
+        Command::Bench(cmd) => bench::run(cmd),
     }
 }

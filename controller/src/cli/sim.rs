@@ -151,6 +151,59 @@ fn finish(opts: &RunOptions, title: &str) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// A twin process (`hpsg sim serve --connections 1`) this process started.
+pub struct Twin {
+    child: std::process::Child,
+    /// Its device-link address.
+    pub addr: String,
+}
+
+impl Twin {
+    /// Start the twin on camera service `service` and wait for its address line.
+    pub fn spawn(scenario: &str, service: &str, camera_fps: f64, extra: &[String]) -> anyhow::Result<Self> {
+        let exe = std::env::current_exe().context("locating the hpsg binary")?;
+        tracing::info!(%scenario, "starting the MuJoCo twin (hpsg sim serve)");
+        let mut child = Command::new(exe)
+            .args(["sim", "serve", "--scenario", scenario, "--service", service, "--connections", "1"])
+            .args(["--camera-fps", &camera_fps.to_string()])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .spawn()
+            .context("starting the twin process")?;
+        let stdout = child.stdout.take().context("twin stdout")?;
+        let mut first = String::new();
+        BufReader::new(stdout).read_line(&mut first).context("reading the twin's address")?;
+        match serde_json::from_str::<serde_json::Value>(&first)
+            .ok()
+            .and_then(|v| v["listening"].as_str().map(String::from))
+        {
+            Some(addr) => Ok(Self { child, addr }),
+            None => {
+                let _ = child.kill();
+                let _ = child.wait();
+                bail!("the twin did not start (its first line was {first:?}); see its log above");
+            }
+        }
+    }
+
+    /// Wait for the twin to exit (it does once our device connection closed); kill it if
+    /// it has not after 10 s, so it is never left behind.
+    pub fn finish(mut self) {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        loop {
+            match self.child.try_wait() {
+                Ok(Some(_)) => return,
+                _ if std::time::Instant::now() > deadline => {
+                    let _ = self.child.kill();
+                    let _ = self.child.wait();
+                    return;
+                }
+                _ => std::thread::sleep(std::time::Duration::from_millis(50)),
+            }
+        }
+    }
+}
+
 pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     if let Some(SimSub::Serve(s)) = args.serve {
         serve(&ServeOptions {
@@ -188,32 +241,18 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     // A service of our own, so two `hpsg sim` runs on one machine never see each other.
     let service = format!("hpsg/sim/{}/rgbd", std::process::id());
     cell.file.camera.service = service.clone();
-    let exe = std::env::current_exe().context("locating the hpsg binary")?;
-    tracing::info!(%scenario, "starting the MuJoCo twin (hpsg sim serve)");
-    let mut twin = Command::new(exe)
-        .args(["sim", "serve", "--scenario", &scenario, "--service", &service, "--connections", "1"])
-        .args(["--camera-fps", &sim.camera_fps.to_string()])
-        .args(args.camera_frames.map(|n| vec!["--camera-frames".to_string(), n.to_string()]).unwrap_or_default())
-        .args(
-            args.valid_depth_every.map(|k| vec!["--valid-depth-every".to_string(), k.to_string()]).unwrap_or_default(),
-        )
-        .args(args.inject.iter().flat_map(|i| ["--inject".to_string(), i.to_string()]))
-        .stdout(Stdio::piped())
-        .spawn()
-        .context("starting the twin process")?;
-    let stdout = twin.stdout.take().context("twin stdout")?;
-    let mut first = String::new();
-    BufReader::new(stdout).read_line(&mut first).context("reading the twin's address")?;
-    let addr = match serde_json::from_str::<serde_json::Value>(&first)
-        .ok()
-        .and_then(|v| v["listening"].as_str().map(String::from))
-    {
-        Some(a) => a,
-        None => {
-            let _ = twin.kill();
-            bail!("the twin did not start (its first line was {first:?}); see its log above");
-        }
-    };
+    let mut extra: Vec<String> = Vec::new();
+    if let Some(n) = args.camera_frames {
+        extra.extend(["--camera-frames".into(), n.to_string()]);
+    }
+    if let Some(k) = args.valid_depth_every {
+        extra.extend(["--valid-depth-every".into(), k.to_string()]);
+    }
+    for i in &args.inject {
+        extra.extend(["--inject".into(), i.to_string()]);
+    }
+    let twin = Twin::spawn(&scenario, &service, sim.camera_fps, &extra)?;
+    let addr = twin.addr.clone();
     let opts = RunOptions {
         cell,
         device_addr: addr,
@@ -227,19 +266,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     };
     let title = if opts.oracle { "HPSG simulated cell — scripted oracle policy" } else { "HPSG simulated cell" };
     let result = finish(&opts, title);
-    // The twin exits after our connection closed; don't leave it behind in any case.
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
-    loop {
-        match twin.try_wait() {
-            Ok(Some(_)) => break,
-            _ if std::time::Instant::now() > deadline => {
-                let _ = twin.kill();
-                let _ = twin.wait();
-                break;
-            }
-            _ => std::thread::sleep(std::time::Duration::from_millis(50)),
-        }
-    }
+    twin.finish();
     result
 }
 

@@ -36,6 +36,7 @@ pub mod curves;
 pub mod dqn;
 pub mod env;
 pub mod error;
+pub mod eval;
 pub mod export;
 pub mod net;
 pub mod replay;

@@ -4,6 +4,8 @@
 //! hpsg-train pretrain --reward binary --steps 20000 --out runs/x [--seed 1] [--width 8]
 //! hpsg-train pretrain --out runs/x --resume          # continue an interrupted run
 //! hpsg-train export runs/x/checkpoints/step-00020000 --out model.onnx
+//! hpsg-train best runs/x --export model.onnx            # best checkpoint by eval success
+//! hpsg-train eval --model model.onnx --scenario blocks10 --episodes 100 --out runs/x/eval
 //! ```
 
 use std::path::PathBuf;
@@ -44,6 +46,13 @@ enum Command {
         /// Trunk depth (3x3 convolutions at full width).
         #[arg(long, default_value_t = 2)]
         depth: usize,
+        /// Peak learning rate of the cosine warm-restart schedule (the paper: 5e-5, for a
+        /// pre-trained DenseNet; a small net trained from scratch wants more).
+        #[arg(long, default_value_t = 5e-5)]
+        lr: f64,
+        /// Exploration ε decays 0.5 -> 0.1 over this fraction of the steps.
+        #[arg(long, default_value_t = 0.5)]
+        epsilon_decay_fraction: f64,
         /// Transitions per learning step.
         #[arg(long, default_value_t = 4)]
         batch: usize,
@@ -86,10 +95,59 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The run's best checkpoint by in-training grasp success (eval.jsonl); optionally export it.
+    Best {
+        /// Run directory.
+        run: PathBuf,
+        /// Export the best checkpoint to this .onnx file.
+        #[arg(long)]
+        export: Option<PathBuf>,
+    },
+    /// Evaluate an exported model through the controller (`hpsg sim`, ε = 0): the paper's
+    /// three metrics as eval.json + eval.md.
+    Eval {
+        /// The .onnx policy.
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long, default_value = "blocks10")]
+        scenario: String,
+        #[arg(long, default_value_t = 100)]
+        episodes: u64,
+        /// Scene seed of the first episode (episode k uses seed + k).
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+        /// Output directory (eval.json, eval.md, controller/ with the full report).
+        #[arg(long)]
+        out: PathBuf,
+        /// The controller binary (default: `hpsg` next to this binary).
+        #[arg(long)]
+        hpsg: Option<PathBuf>,
+    },
+}
+
+fn export_checkpoint(checkpoint: &std::path::Path, out: &std::path::Path) -> Result<()> {
+    let (cfg, state, net) = load_checkpoint_for_export(checkpoint)
+        .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
+    if cfg.geometry != hpsg_train::dqn::Geometry::CELL {
+        bail!("the run used geometry {:?}; the model contract needs 224/320", cfg.geometry);
+    }
+    let provenance = Provenance {
+        run_id: cfg.run_id.clone(),
+        reward_type: reward_by_name(&cfg.reward)?.reward_type(),
+        step: state.step,
+        dataset_hash: "none".to_owned(),
+    };
+    export_to_file(&net, &policy_contract(&cfg.net, provenance), out)
+        .with_context(|| format!("exporting to {}", out.display()))?;
+    println!("wrote {} (step {}, run {})", out.display(), state.step, cfg.run_id);
+    Ok(())
 }
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
     match cli.command {
         Command::Pretrain {
             reward,
@@ -98,6 +156,8 @@ fn main() -> Result<()> {
             seed,
             width,
             depth,
+            lr,
+            epsilon_decay_fraction,
             batch,
             checkpoint_every,
             env,
@@ -121,6 +181,11 @@ fn main() -> Result<()> {
                 cfg.net.base_width = width;
                 cfg.net.trunk_depth = depth;
                 cfg.dqn.batch_size = batch;
+                if !(lr > 0.0 && lr < 1.0) || !(0.0..=1.0).contains(&epsilon_decay_fraction) {
+                    bail!("--lr must be in (0, 1) and --epsilon-decay-fraction in [0, 1]");
+                }
+                cfg.lr.base_lr = lr;
+                cfg.epsilon.steps = (steps as f64 * epsilon_decay_fraction).round() as u64;
                 cfg.checkpoint_every = checkpoint_every;
                 cfg.env = match env.as_str() {
                     "sim" => EnvSpec::Sim {
@@ -148,21 +213,30 @@ fn main() -> Result<()> {
                 s.last_checkpoint.map_or_else(|| "none".to_owned(), |p| p.display().to_string())
             );
         }
-        Command::Export { checkpoint, out } => {
-            let (cfg, state, net) = load_checkpoint_for_export(&checkpoint)
-                .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
-            if cfg.geometry != hpsg_train::dqn::Geometry::CELL {
-                bail!("the run used geometry {:?}; the model contract needs 224/320", cfg.geometry);
-            }
-            let provenance = Provenance {
-                run_id: cfg.run_id.clone(),
-                reward_type: reward_by_name(&cfg.reward)?.reward_type(),
-                step: state.step,
-                dataset_hash: "none".to_owned(),
+        Command::Export { checkpoint, out } => export_checkpoint(&checkpoint, &out)?,
+        Command::Best { run, export } => {
+            let Some((ck, e)) = hpsg_train::eval::best_checkpoint(&run)? else {
+                bail!("{} has no evaluated checkpoint (train with --eval-every N)", run.display());
             };
-            export_to_file(&net, &policy_contract(&cfg.net, provenance), &out)
-                .with_context(|| format!("exporting to {}", out.display()))?;
-            println!("wrote {} (step {}, run {})", out.display(), state.step, cfg.run_id);
+            println!(
+                "best: {} (grasp success {:.1} %, completion {:.1} %, collision {:.1} % over {} episodes)",
+                ck.display(),
+                100.0 * e.grasp_success_rate,
+                100.0 * e.completion_rate,
+                100.0 * e.collision_rate,
+                e.episodes
+            );
+            if let Some(out) = export {
+                export_checkpoint(&ck, &out)?;
+            }
+        }
+        Command::Eval { model, scenario, episodes, seed, out, hpsg } => {
+            let hpsg = hpsg.or_else(hpsg_train::eval::default_hpsg_binary).context(
+                "no hpsg binary next to hpsg-train: build it (cargo build --release -p hpsg-controller) or pass --hpsg",
+            )?;
+            let e = hpsg_train::eval::eval_with_controller(&hpsg, &model, &scenario, episodes, seed, &out)?;
+            hpsg_train::eval::write_eval(&e, &out)?;
+            print!("{}", hpsg_train::eval::markdown(&e));
         }
     }
     Ok(())

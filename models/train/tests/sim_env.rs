@@ -1,0 +1,69 @@
+//! The MuJoCo cell behind the training trait: real rendering, the frame contract, the
+//! calibration's heightmap, the grasp planner and the grasp primitive on the simulated arm.
+
+use std::path::{Path, PathBuf};
+
+use hpsg_calib::config::Calibration;
+use hpsg_calib::grasp::yaw_to_rotation;
+use hpsg_calib::heightmap::Heightmap;
+use hpsg_models::select::Action;
+use hpsg_train::env::{EpisodeRules, GraspEnv};
+use hpsg_train::sim_env::SimGraspEnv;
+
+fn calibration_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../calib/cells/sim.toml")
+}
+
+/// The heightmap action over the object the twin's scripted oracle would pick.
+fn oracle_action(env: &mut SimGraspEnv, cal: &Calibration) -> Action {
+    let g = env.sim().oracle_grasp().expect("objects on the table");
+    let (row, col) = cal.workspace().cell_of(g.x, g.y).expect("oracle grasp inside the workspace");
+    Action { rotation: yaw_to_rotation(g.yaw), row, col, q: 0.0 }
+}
+
+#[test]
+fn oracle_actions_succeed_refused_actions_change_nothing_and_replays_are_identical() {
+    let cal = Calibration::from_file(calibration_path()).unwrap();
+    let rules = EpisodeRules { max_attempts: 30, stuck_after: 3 };
+    let mut env = SimGraspEnv::new("blocks4", &calibration_path(), rules).unwrap();
+    assert_eq!(env.heightmap_size(), 224);
+    env.reset(5).unwrap();
+    let mut hm = Heightmap::new(224);
+    assert!(env.step(&Action { rotation: 0, row: 0, col: 0, q: 0.0 }).is_err(), "step needs an observation");
+
+    let mut outcomes = Vec::new();
+    let mut actions = Vec::new();
+    for _ in 0..2 {
+        env.observe(&mut hm).unwrap();
+        let tall = hm.height.iter().filter(|&&h| h > 0.01).count();
+        assert!(tall > 100, "blocks are in the heightmap ({tall} cells above 1 cm)");
+        let a = oracle_action(&mut env, &cal);
+        let r = env.step(&a).unwrap();
+        assert!(r.outcome.distance_m.unwrap() < 0.02, "the oracle aims at an object centre: {r:?}");
+        actions.push(a);
+        outcomes.push(r);
+    }
+    assert!(outcomes.iter().any(|r| r.outcome.success), "the oracle grasps something: {outcomes:?}");
+    assert_eq!(env.counters.executed, 2);
+
+    // An action the planner refuses (there is no rotation bin 9) is not executed.
+    env.observe(&mut hm).unwrap();
+    let refused = Action { rotation: 9, row: 10, col: 10, q: 0.0 };
+    let r = env.step(&refused).unwrap();
+    assert!(!r.outcome.success && !r.outcome.scene_changed && !r.outcome.collision, "{r:?}");
+    assert_eq!(env.counters.refused, 1);
+    assert_eq!(env.counters.executed, 2, "a refused grasp is not executed");
+    actions.push(refused);
+    outcomes.push(r);
+
+    // Determinism: a second instance replaying the same seed and actions sees the same
+    // outcomes (resume depends on it).
+    let mut again = SimGraspEnv::new("blocks4", &calibration_path(), rules).unwrap();
+    again.reset(5).unwrap();
+    for (a, expected) in actions.iter().zip(&outcomes) {
+        again.observe(&mut hm).unwrap();
+        assert_eq!(again.step(a).unwrap(), *expected);
+    }
+    assert!(SimGraspEnv::new("blocks99", &calibration_path(), rules).is_err());
+    assert!(SimGraspEnv::new("blocks4", Path::new("/nonexistent.toml"), rules).is_err());
+}
