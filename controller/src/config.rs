@@ -249,7 +249,7 @@ mod tests {
     fn good() -> String {
         include_str!("../../cells/sim.toml")
             .replace("\"../calib/cells/sim.toml\"", "\"cal.toml\"")
-            .replace("\"../models/shipped/reference-fcn.onnx\"", "\"m.onnx\"")
+            .replace("\"../models/shipped/hpsg-binary-blocks10.onnx\"", "\"m.onnx\"")
     }
 
     #[test]

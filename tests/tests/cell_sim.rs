@@ -102,10 +102,10 @@ fn a_calibration_the_arm_cannot_reach_is_refused_before_anything_moves() {
     assert_ne!(cal, cal_src);
     std::fs::write(dir.path().join("cal.toml"), cal).unwrap();
     let cell_src = std::fs::read_to_string(repo_root().join("cells/sim.toml")).unwrap();
-    let model = repo_root().join("models/shipped/reference-fcn.onnx");
+    let model = repo_root().join("models/shipped/hpsg-binary-blocks10.onnx");
     let cell = cell_src
         .replace("calibration = \"../calib/cells/sim.toml\"", "calibration = \"cal.toml\"")
-        .replace("model = \"../models/shipped/reference-fcn.onnx\"", &format!("model = {:?}", model.to_str().unwrap()));
+        .replace("model = \"../models/shipped/hpsg-binary-blocks10.onnx\"", &format!("model = {:?}", model.to_str().unwrap()));
     std::fs::write(dir.path().join("cell.toml"), cell).unwrap();
     let out = sim(&["--cell", dir.path().join("cell.toml").to_str().unwrap()], &dir.path().join("run"));
     let stderr = String::from_utf8_lossy(&out.stderr);
