@@ -19,6 +19,7 @@ use hpsg_hal::devices::{
 };
 use hpsg_hal::frame::monotonic_now_ns;
 use hpsg_hal::geometry::Pose;
+use hpsg_hal::geometry::pendant_array;
 use hpsg_hal::kinematics::{Joints, UrParams};
 
 /// Joint-space moves are checked at this many interior samples (plus both ends).
@@ -55,7 +56,7 @@ impl<A: Arm> GuardedArm<A> {
 
     fn refuse(&mut self, kind: &'static str, tcp: &Pose, why: String) -> ArmError {
         self.refusals += 1;
-        self.commands.push(CommandRecord { kind, tcp: pose6(tcp), accepted: false });
+        self.commands.push(CommandRecord { kind, tcp: pendant_array(tcp), accepted: false });
         tracing::error!(kind, "motion refused by the safety envelope: {why}");
         ArmError::Communication(format!("refused by the safety envelope: {why}"))
     }
@@ -77,10 +78,6 @@ impl<A: Arm> GuardedArm<A> {
     }
 }
 
-fn pose6(p: &Pose) -> [f64; 6] {
-    hpsg_hal::geometry::UrPose::from_isometry(p).to_array()
-}
-
 impl<A: Arm> Arm for GuardedArm<A> {
     fn state(&mut self) -> Result<ArmState, ArmError> {
         self.inner.state()
@@ -96,7 +93,7 @@ impl<A: Arm> Arm for GuardedArm<A> {
         if let Err(why) = self.joint_path_ok(target) {
             return Err(self.refuse("move_joints", &tcp, why));
         }
-        self.commands.push(CommandRecord { kind: "move_joints", tcp: pose6(&tcp), accepted: true });
+        self.commands.push(CommandRecord { kind: "move_joints", tcp: pendant_array(&tcp), accepted: true });
         self.inner.move_joints(target, options)
     }
     fn move_tcp(
@@ -121,7 +118,7 @@ impl<A: Arm> Arm for GuardedArm<A> {
                 Err(e) => return Err(self.refuse("move_tcp(joint)", base_from_tcp, format!("unreachable: {e}"))),
             }
         }
-        self.commands.push(CommandRecord { kind: "move_tcp", tcp: pose6(base_from_tcp), accepted: true });
+        self.commands.push(CommandRecord { kind: "move_tcp", tcp: pendant_array(base_from_tcp), accepted: true });
         self.inner.move_tcp(base_from_tcp, path, options)
     }
     fn protective_stop(&mut self) -> Result<Option<ProtectiveStop>, ArmError> {

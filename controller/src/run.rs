@@ -94,6 +94,12 @@ struct PerceptionExit {
     frames: FrameStats,
 }
 
+/// The Q-map picture of the plan made from frame `sequence` (written by the perception
+/// thread, linked from the attempt's record: one name for both).
+fn picture_name(sequence: u64) -> String {
+    format!("frame-{sequence:08}.png")
+}
+
 /// Run `opts.episodes` episodes on the cell. Errors before the first motion (bad model,
 /// bad calibration, device unreachable) are returned; faults during the run end it in the
 /// safe state and are in the outcome.
@@ -149,13 +155,11 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
                     return PerceptionExit { stages: Vec::new(), frames: FrameStats::default() };
                 }
             };
-            let mut n = 0u32;
             for req in req_rx {
                 let result = p.perceive(&req);
                 if let (Ok(plan), Some(dir)) = (&result, &pictures) {
                     // Off the timed path: the cycle is over, the plan already made.
-                    n += 1;
-                    let path = dir.join(format!("attempt-{n:04}.png"));
+                    let path = dir.join(picture_name(plan.frame_sequence));
                     let action = plan.action;
                     if let Err(e) = hpsg_models::overlay::write_overlay_png(
                         &path,
@@ -187,7 +191,6 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
         None
     };
     let bar = progress.clone();
-    let mut picture_counter = 0u32;
     let pictures_on = opts.pictures;
     let mut sup = Supervisor {
         perception_tx: req_tx,
@@ -231,9 +234,8 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
             for k in 0..opts.episodes {
                 let (ep, mut atts, stop) = sup.run_episode(k, opts.seed + k as u64);
                 for a in &mut atts {
-                    if pictures_on && a.frame_sequence.is_some() {
-                        picture_counter += 1;
-                        a.picture = Some(format!("attempt-{picture_counter:04}.png"));
+                    if pictures_on && let Some(seq) = a.frame_sequence {
+                        a.picture = Some(picture_name(seq));
                     }
                 }
                 if let Some(b) = &progress {

@@ -122,6 +122,12 @@ impl FromStr for UrPose {
 
 /// Parses exactly `N` comma-separated finite numbers, optionally wrapped in `[...]` or
 /// `p[...]` (URScript); used for poses and joint vectors given on a command line.
+/// A pose as the pendant's `[x, y, z, rx, ry, rz]` (m, rotation vector in rad): the form
+/// the device link and the command log carry.
+pub fn pendant_array(p: &Isometry3<f64>) -> [f64; 6] {
+    UrPose::from_isometry(p).to_array()
+}
+
 pub fn parse_floats<const N: usize>(what: &'static str, input: &str) -> Result<[f64; N], GeometryError> {
     let err = |reason: String| GeometryError::Parse { what, input: input.to_string(), reason };
     let mut s = input.trim();

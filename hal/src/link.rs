@@ -27,6 +27,7 @@ use crate::devices::{
     Arm, ArmError, ArmState, GraspPhase, Gripper, GripperCommand, GripperError, GripperFault, GripperStatus, MoveEnd,
     MoveOptions, MoveReport, PathKind, ProtectiveStop,
 };
+use crate::geometry::pendant_array;
 use crate::geometry::{Pose, UrPose};
 use crate::kinematics::Joints;
 use serde::{Deserialize, Serialize};
@@ -132,10 +133,6 @@ enum Response {
     Err(WireError),
 }
 
-fn pose6(p: &Pose) -> [f64; 6] {
-    UrPose::from_isometry(p).to_array()
-}
-
 fn pose_of(v: &[f64; 6]) -> Result<Pose, String> {
     UrPose::from_array(*v).to_isometry().map_err(|e| e.to_string())
 }
@@ -145,8 +142,8 @@ impl WireArmState {
         Self {
             joints: s.joints,
             joint_velocities: s.joint_velocities,
-            base_from_flange: pose6(&s.base_from_flange),
-            base_from_tcp: pose6(&s.base_from_tcp),
+            base_from_flange: pendant_array(&s.base_from_flange),
+            base_from_tcp: pendant_array(&s.base_from_tcp),
             external_force_n: s.external_force_n,
             protective_stop: s.protective_stop,
         }
@@ -169,7 +166,7 @@ impl WireMoveReport {
             end: m.end,
             duration_s: m.duration_s,
             joints: m.joints,
-            base_from_tcp: pose6(&m.base_from_tcp),
+            base_from_tcp: pendant_array(&m.base_from_tcp),
             max_external_force_n: m.max_external_force_n,
         }
     }
@@ -479,7 +476,7 @@ impl Arm for RemoteDevices {
         path: PathKind,
         options: &MoveOptions,
     ) -> Result<MoveReport, ArmError> {
-        self.move_call(&Request::MoveTcp { pose: pose6(base_from_tcp), path, options: *options })
+        self.move_call(&Request::MoveTcp { pose: pendant_array(base_from_tcp), path, options: *options })
     }
 
     fn protective_stop(&mut self) -> Result<Option<ProtectiveStop>, ArmError> {
@@ -544,7 +541,7 @@ fn dispatch<S: DeviceServer>(server: &mut S, request: Request) -> Result<Reply, 
         Request::ArmState => {
             server.arm().state().map(|s| Reply::ArmState(WireArmState::from_state(&s))).map_err(arm_err)
         }
-        Request::FlangeFromTcp => Ok(Reply::Pose(pose6(&server.arm().flange_from_tcp()))),
+        Request::FlangeFromTcp => Ok(Reply::Pose(pendant_array(&server.arm().flange_from_tcp()))),
         Request::Clock => Ok(Reply::Clock(server.arm().clock_s())),
         Request::MoveJoints { target, options } => server
             .arm()

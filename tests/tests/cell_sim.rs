@@ -48,7 +48,11 @@ fn an_episode_on_the_twin_reports_the_simulators_ground_truth_and_stays_in_the_e
     assert_eq!(infer["count"].as_u64().unwrap(), n as u64, "{infer}");
     // The human report and a Q-map picture per attempt exist.
     assert!(dir.path().join("report.html").is_file());
-    assert!(dir.path().join("attempt-0001.png").is_file());
+    for a in attempts.iter().filter(|a| a["frame_sequence"].is_u64()) {
+        let picture = a["picture"].as_str().unwrap_or_else(|| panic!("no picture in {a}"));
+        assert_eq!(picture, format!("frame-{:08}.png", a["frame_sequence"].as_u64().unwrap()));
+        assert!(dir.path().join(picture).is_file(), "{picture}");
+    }
     // One terminal line per attempt, then the summary.
     assert!(stdout.contains("ep 0 #01"), "{stdout}");
     assert!(stdout.contains("grasp success"), "{stdout}");
@@ -103,9 +107,10 @@ fn a_calibration_the_arm_cannot_reach_is_refused_before_anything_moves() {
     std::fs::write(dir.path().join("cal.toml"), cal).unwrap();
     let cell_src = std::fs::read_to_string(repo_root().join("cells/sim.toml")).unwrap();
     let model = repo_root().join("models/shipped/hpsg-binary-blocks10.onnx");
-    let cell = cell_src
-        .replace("calibration = \"../calib/cells/sim.toml\"", "calibration = \"cal.toml\"")
-        .replace("model = \"../models/shipped/hpsg-binary-blocks10.onnx\"", &format!("model = {:?}", model.to_str().unwrap()));
+    let cell = cell_src.replace("calibration = \"../calib/cells/sim.toml\"", "calibration = \"cal.toml\"").replace(
+        "model = \"../models/shipped/hpsg-binary-blocks10.onnx\"",
+        &format!("model = {:?}", model.to_str().unwrap()),
+    );
     std::fs::write(dir.path().join("cell.toml"), cell).unwrap();
     let out = sim(&["--cell", dir.path().join("cell.toml").to_str().unwrap()], &dir.path().join("run"));
     let stderr = String::from_utf8_lossy(&out.stderr);
