@@ -47,7 +47,7 @@ pub enum Command {
     #[command(subcommand)]
     Model(model::ModelCmd),
     /// The simulated cell: start the MuJoCo twin and run episodes with the shipped model.
-    Sim(sim::SimArgs),
+    Sim(Box<sim::SimArgs>),
     /// Run the cell on its devices (`--device` = device link address).
     Run(sim::RunArgs),
     /// Frame-transport demo: a synthetic camera process and a watcher, over iceoryx2.
@@ -76,7 +76,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Kin(cmd) => kin::run(cmd),
         Command::Calib(cmd) => calib::run(cmd),
         Command::Model(cmd) => model::run(cmd),
-        Command::Sim(args) => sim::run_sim(args),
+        Command::Sim(args) => sim::run_sim(*args),
         Command::Run(args) => sim::run_real(args),
         Command::Bench(cmd) => bench::run(cmd),
     }

@@ -181,7 +181,7 @@ fn main() -> Result<()> {
                 cfg.net.base_width = width;
                 cfg.net.trunk_depth = depth;
                 cfg.dqn.batch_size = batch;
-                if !(lr > 0.0 && lr < 1.0) || !(0.0..=1.0).contains(&epsilon_decay_fraction) {
+                if !(lr > 0.0 && lr < 1.0 && (0.0..=1.0).contains(&epsilon_decay_fraction)) {
                     bail!("--lr must be in (0, 1) and --epsilon-decay-fraction in [0, 1]");
                 }
                 cfg.lr.base_lr = lr;
