@@ -203,6 +203,12 @@ fn main() -> Result<()> {
                 Trainer::create(cfg, &out).with_context(|| format!("creating run {}", out.display()))?
             };
             trainer.progress = true;
+            // Ctrl-C / SIGTERM: finish the step, checkpoint, exit; `--resume` continues.
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                signal_hook::flag::register(sig, std::sync::Arc::clone(&stop)).context("installing signal handler")?;
+            }
+            trainer.stop = Some(stop);
             let s = trainer.run(stop_after)?;
             println!(
                 "{} steps done ({} this session, {:.1} s, {:.2} steps/s); last checkpoint: {}",

@@ -273,6 +273,9 @@ pub struct Trainer {
     state: RunState,
     /// Print a progress bar (off in tests).
     pub progress: bool,
+    /// Set (e.g. by a SIGINT/SIGTERM handler) to stop after the current step with a
+    /// checkpoint, so an interrupted run resumes without redoing anything.
+    pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -325,6 +328,7 @@ impl Trainer {
             agent,
             env,
             progress: false,
+            stop: None,
         })
     }
 
@@ -366,6 +370,7 @@ impl Trainer {
             agent,
             env,
             progress: false,
+            stop: None,
         })
     }
 
@@ -413,6 +418,15 @@ impl Trainer {
         let mut last_checkpoint = None;
         let (mut successes, mut recent_loss) = (0u64, None);
         while self.state.step < end {
+            if self.stop.as_ref().is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed)) {
+                if last_checkpoint.as_ref().is_none_or(|_| !self.state.step.is_multiple_of(self.cfg.checkpoint_every)) {
+                    metrics.flush().map_err(|e| TrainError::io(&metrics_path, e))?;
+                    last_checkpoint = Some(self.checkpoint()?);
+                    self.write_curves()?;
+                }
+                tracing::warn!(step = self.state.step, "stop requested: checkpoint written, resume with --resume");
+                break;
+            }
             let step = self.state.step;
             let t0 = Instant::now();
             self.env.observe(&mut hm)?;

@@ -34,6 +34,26 @@ fn short_run_loss_decreases() {
 }
 
 #[test]
+fn a_stop_request_checkpoints_the_current_step_and_resume_finishes_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = common::tiny_config(10, 3);
+    let mut t = Trainer::create(cfg, dir.path()).unwrap();
+    assert_eq!(t.run(Some(5)).unwrap().steps_done, 5);
+    // A stop requested between steps 5 and 6 (as the SIGINT handler does): the run stops
+    // at once and leaves a checkpoint at step 5, although 5 is no checkpoint step.
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    t.stop = Some(flag);
+    let s = t.run(None).unwrap();
+    assert_eq!((s.steps_done, s.session_steps), (5, 0));
+    assert!(s.last_checkpoint.unwrap().ends_with("step-00000005"));
+    drop(t);
+    let mut resumed = Trainer::resume(dir.path()).unwrap();
+    assert_eq!(resumed.state().step, 5, "nothing is redone");
+    assert_eq!(resumed.run(None).unwrap().steps_done, 10);
+    assert_eq!(metrics(dir.path()).len(), 10);
+}
+
+#[test]
 fn resume_gives_the_same_checkpoint_as_an_uninterrupted_run() {
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let cfg = common::tiny_config(12, 9);
