@@ -103,6 +103,11 @@ enum Command {
         #[arg(long)]
         export: Option<PathBuf>,
     },
+    /// Redraw a run's curves.png and curves.svg from its logs.
+    Curves {
+        /// Run directory.
+        run: PathBuf,
+    },
     /// Evaluate an exported model through the controller (`hpsg sim`, ε = 0): the paper's
     /// three metrics as eval.json + eval.md.
     Eval {
@@ -220,6 +225,10 @@ fn main() -> Result<()> {
             );
         }
         Command::Export { checkpoint, out } => export_checkpoint(&checkpoint, &out)?,
+        Command::Curves { run } => {
+            hpsg_train::run::write_run_curves(&run)?;
+            println!("wrote {0}/curves.png and {0}/curves.svg", run.display());
+        }
         Command::Best { run, export } => {
             let Some((ck, e)) = hpsg_train::eval::best_checkpoint(&run)? else {
                 bail!("{} has no evaluated checkpoint (train with --eval-every N)", run.display());

@@ -6,7 +6,8 @@
 //!   config.json                 the full RunConfig (seed included); resume refuses a mismatch
 //!   metrics.jsonl               one JSON object per env step (loss, reward, success, eps, lr, ...)
 //!   eval.jsonl                  every `eval_every` steps: greedy episodes, the paper's 3 metrics
-//!   curves.png                  loss / success / reward+eps moving averages, redrawn at checkpoints
+//!   curves.png, curves.svg      loss / success / reward+eps moving averages, redrawn at checkpoints
+//!                               (the SVG with axes, labels and the evaluations)
 //!   checkpoints/
 //!     latest                    name of the newest complete checkpoint
 //!     step-00000100/
@@ -571,12 +572,9 @@ impl Trainer {
         })
     }
 
-    /// Redraws `curves.png` from `metrics.jsonl` (moving averages over 50 steps).
+    /// Redraws `curves.png` and `curves.svg` from the run's logs.
     pub fn write_curves(&self) -> Result<(), TrainError> {
-        let text = std::fs::read_to_string(self.dir.join("metrics.jsonl"))
-            .map_err(|e| TrainError::io(self.dir.join("metrics.jsonl"), e))?;
-        let metrics: Vec<StepMetrics> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
-        crate::curves::write_curves(&metrics, 50, &self.dir.join("curves.png"))
+        write_run_curves(&self.dir)
     }
 
     /// The provenance an export of the current weights carries.
@@ -617,6 +615,22 @@ fn prune_replays(root: &Path, keep: usize) -> Result<(), TrainError> {
         }
     }
     Ok(())
+}
+
+/// Redraws `curves.png` and `curves.svg` in the run directory `dir` from `metrics.jsonl`
+/// and `eval.jsonl` (moving averages over 50 steps); also `hpsg-train curves RUN`.
+pub fn write_run_curves(dir: &Path) -> Result<(), TrainError> {
+    let text =
+        std::fs::read_to_string(dir.join("metrics.jsonl")).map_err(|e| TrainError::io(dir.join("metrics.jsonl"), e))?;
+    let metrics: Vec<StepMetrics> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    crate::curves::write_curves(&metrics, 50, &dir.join("curves.png"))?;
+    let evals: Vec<(u64, f64)> = std::fs::read_to_string(dir.join("eval.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<EvalMetrics>(l).ok())
+        .map(|e| (e.step, e.grasp_success_rate))
+        .collect();
+    crate::curves::write_curves_svg(&metrics, &evals, 50, &dir.join("curves.svg"))
 }
 
 fn append_line<T: Serialize>(path: &Path, v: &T) -> Result<(), TrainError> {
