@@ -7,4 +7,4 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 ./scripts/setup.sh
 cargo build --release --locked -p hpsg-controller
-exec ./target/release/hpsg sim "$@"
+exec "${CARGO_TARGET_DIR:-target}/release/hpsg" sim "$@"
