@@ -35,7 +35,8 @@ pub trait GraspEnv {
     fn reset(&mut self, seed: u64) -> Result<(), TrainError>;
     /// Writes the current heightmap into `hm` (side [`Self::heightmap_size`]).
     fn observe(&mut self, hm: &mut Heightmap) -> Result<(), TrainError>;
-    /// Executes a grasp at heightmap cell `(row, col)` with yaw bin `rotation`.
+    /// Executes a grasp at heightmap cell `(row, col)` with yaw bin `rotation`, planned on
+    /// the last observation: call [`Self::observe`] before every step.
     fn step(&mut self, action: &Action) -> Result<StepResult, TrainError>;
     /// Whether the workspace is empty (the episode "completed", for evaluation).
     fn is_cleared(&self) -> bool;

@@ -357,7 +357,11 @@ impl Trainer {
         let replay = ReplayBuffer::load(&ck.join("replay.bin"))?;
         let mut env = make_env(&cfg)?;
         env.reset(mix(cfg.seed, state.episode, 2))?;
+        // Replay exactly as it happened: each action was chosen on an observation, and an
+        // environment plans on its last one (the MuJoCo cell refuses a step without it).
+        let mut seen = Heightmap::new(cfg.geometry.heightmap_size);
         for &(rotation, row, col) in &state.episode_actions {
+            env.observe(&mut seen)?;
             env.step(&Action { rotation, row, col, q: 0.0 })?;
         }
         truncate_metrics(&dir.join("metrics.jsonl"), state.step)?;

@@ -67,3 +67,33 @@ fn oracle_actions_succeed_refused_actions_change_nothing_and_replays_are_identic
     assert!(SimGraspEnv::new("blocks99", &calibration_path(), rules).is_err());
     assert!(SimGraspEnv::new("blocks4", Path::new("/nonexistent.toml"), rules).is_err());
 }
+
+/// Resume in the MuJoCo cell: a checkpoint in the middle of an episode is continued by
+/// replaying the episode's grasps (each on a fresh observation), and the run goes on as
+/// the uninterrupted one did.
+#[test]
+fn a_run_in_the_mujoco_cell_resumes_mid_episode_like_an_uninterrupted_run() {
+    use hpsg_train::run::{EnvSpec, RunConfig, StepMetrics, Trainer};
+    let mut cfg = RunConfig::paper("sim-resume", "binary", 4, 5);
+    cfg.net.base_width = 2;
+    cfg.env = EnvSpec::Sim { scenario: "blocks4".into(), calibration: calibration_path() };
+    cfg.checkpoint_every = 2;
+    cfg.replay_capacity = 8;
+    cfg.dqn.batch_size = 2;
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    Trainer::create(cfg.clone(), a.path()).unwrap().run(None).unwrap();
+    Trainer::create(cfg, b.path()).unwrap().run(Some(3)).unwrap();
+    let mut resumed = Trainer::resume(b.path()).unwrap();
+    assert_eq!(resumed.state().step, 2);
+    assert_eq!(resumed.state().episode_actions.len(), 2, "the checkpoint is mid-episode");
+    resumed.run(None).unwrap();
+    let metrics = |d: &Path| -> Vec<_> {
+        std::fs::read_to_string(d.join("metrics.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str::<StepMetrics>(l).unwrap())
+            .map(|m| (m.step, m.episode, m.loss, m.reward, m.success, m.collision, m.explored))
+            .collect()
+    };
+    assert_eq!(metrics(a.path()), metrics(b.path()));
+}
