@@ -65,17 +65,17 @@ pub struct Injection {
     pub attempt: u32,
 }
 
+/// The command-line names of the injectable faults (parsed and printed from this table).
+const INJECTED_FAULT_NAMES: [(InjectedFault, &str); 2] =
+    [(InjectedFault::ProtectiveStop, "protective-stop"), (InjectedFault::GripperFault, "gripper-fault")];
+
 impl std::str::FromStr for Injection {
     type Err = String;
     /// `protective-stop@3`, `gripper-fault@1`.
     fn from_str(s: &str) -> Result<Self, String> {
         let usage = || format!("'{s}': expected KIND@ATTEMPT with KIND protective-stop or gripper-fault");
         let (kind, attempt) = s.split_once('@').ok_or_else(usage)?;
-        let fault = match kind {
-            "protective-stop" => InjectedFault::ProtectiveStop,
-            "gripper-fault" => InjectedFault::GripperFault,
-            _ => return Err(usage()),
-        };
+        let fault = INJECTED_FAULT_NAMES.iter().find(|(_, n)| *n == kind).map(|(f, _)| *f).ok_or_else(usage)?;
         let attempt: u32 = attempt.parse().map_err(|_| usage())?;
         if attempt == 0 {
             return Err(format!("'{s}': attempts count from 1"));
@@ -86,10 +86,7 @@ impl std::str::FromStr for Injection {
 
 impl std::fmt::Display for Injection {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let kind = match self.fault {
-            InjectedFault::ProtectiveStop => "protective-stop",
-            InjectedFault::GripperFault => "gripper-fault",
-        };
+        let kind = INJECTED_FAULT_NAMES.iter().find(|(k, _)| *k == self.fault).map_or("?", |(_, n)| *n);
         write!(f, "{kind}@{}", self.attempt)
     }
 }
@@ -273,4 +270,22 @@ pub fn serve(opts: &ServeOptions) -> anyhow::Result<()> {
         Err(_) => anyhow::bail!("sim camera thread panicked"),
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn injections_parse_print_and_refuse_nonsense() {
+        for text in ["protective-stop@3", "gripper-fault@1"] {
+            let i: Injection = text.parse().unwrap();
+            assert_eq!(i.to_string(), text);
+        }
+        let i: Injection = "gripper-fault@12".parse().unwrap();
+        assert_eq!(i, Injection { fault: InjectedFault::GripperFault, attempt: 12 });
+        for bad in ["gripper-fault", "estop@1", "protective-stop@x", "protective-stop@0", "@2"] {
+            assert!(bad.parse::<Injection>().is_err(), "{bad}");
+        }
+    }
 }

@@ -892,15 +892,8 @@ pub fn run_grasp_primitive<A: Arm + ?Sized, G: Gripper + ?Sized>(
         arm,
         gripper,
         observer,
-        report: GraspReport {
-            command,
-            descent: None,
-            object_detected_after_close: false,
-            object_detected_after_lift: false,
-            object_held_at_dropoff: false,
-            durations: PhaseDurations::default(),
-            fault: None,
-        },
+        // Filled in phase by phase from here.
+        report: GraspReport::not_run(command),
     };
     run.execute(&command, config);
     run.observer.finished();

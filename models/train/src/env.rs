@@ -42,20 +42,9 @@ pub trait GraspEnv {
     fn is_cleared(&self) -> bool;
 }
 
-/// Episode rules (the paper's: at most 30 attempts, stuck after 10 unchanged attempts).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct EpisodeRules {
-    /// Attempts per episode.
-    pub max_attempts: u32,
-    /// Consecutive attempts without a scene change that end the episode.
-    pub stuck_after: u32,
-}
-
-impl Default for EpisodeRules {
-    fn default() -> Self {
-        Self { max_attempts: 30, stuck_after: 10 }
-    }
-}
+/// Episode rules (the paper's: at most 30 attempts, stuck after 10 unchanged attempts):
+/// the simulator's own, so the trainer, the twin and the cell count alike.
+pub use hpsg_sim::env::EpisodeRules;
 
 #[derive(Debug, Clone, Copy)]
 struct Block {

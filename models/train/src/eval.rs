@@ -176,7 +176,7 @@ pub fn best_checkpoint(run: &Path) -> Result<Option<(PathBuf, EvalMetrics)>, Tra
     for line in text.lines().filter(|l| !l.trim().is_empty()) {
         let e: EvalMetrics = serde_json::from_str(line)
             .map_err(|err| TrainError::Parse { path: path.clone(), reason: err.to_string() })?;
-        let ck = run.join("checkpoints").join(format!("step-{:08}", e.step));
+        let ck = run.join("checkpoints").join(crate::run::checkpoint_name(e.step));
         if !ck.join("online.bpk").is_file() {
             continue;
         }

@@ -219,6 +219,11 @@ pub struct RunSummary {
     pub last_checkpoint: Option<PathBuf>,
 }
 
+/// Name of the checkpoint directory of `step` (zero-padded, so lexical order is step order).
+pub fn checkpoint_name(step: u64) -> String {
+    format!("step-{step:08}")
+}
+
 /// splitmix64 of a seed and counters: independent, reproducible streams per purpose.
 pub fn mix(seed: u64, a: u64, b: u64) -> u64 {
     let mut z = seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xD1B5_4A32_D192_ED03);
@@ -320,10 +325,24 @@ impl Trainer {
         let agent = Agent::new(cfg.net.clone(), cfg.dqn.clone(), cfg.geometry, cfg.seed)?;
         let mut env = make_env(&cfg)?;
         env.reset(mix(cfg.seed, 0, 2))?;
+        let replay = ReplayBuffer::new(cfg.replay_capacity);
+        let state = RunState { step: 0, learn_steps: 0, episode: 0, episode_actions: Vec::new() };
+        Self::assemble(cfg, dir, agent, env, replay, state)
+    }
+
+    /// The trainer of `create` and `resume`, from its parts.
+    fn assemble(
+        cfg: RunConfig,
+        dir: &Path,
+        agent: Agent,
+        env: Box<dyn GraspEnv>,
+        replay: ReplayBuffer,
+        state: RunState,
+    ) -> Result<Self, TrainError> {
         Ok(Self {
             reward: reward_by_name(&cfg.reward)?,
-            replay: ReplayBuffer::new(cfg.replay_capacity),
-            state: RunState { step: 0, learn_steps: 0, episode: 0, episode_actions: Vec::new() },
+            replay,
+            state,
             dir: dir.to_owned(),
             cfg,
             agent,
@@ -366,17 +385,7 @@ impl Trainer {
         }
         truncate_metrics(&dir.join("metrics.jsonl"), state.step)?;
         truncate_evals(&dir.join("eval.jsonl"), state.step)?;
-        Ok(Self {
-            reward: reward_by_name(&cfg.reward)?,
-            replay,
-            state,
-            dir: dir.to_owned(),
-            cfg,
-            agent,
-            env,
-            progress: false,
-            stop: None,
-        })
+        Self::assemble(cfg, dir, agent, env, replay, state)
     }
 
     /// The run's configuration.
@@ -424,7 +433,12 @@ impl Trainer {
         let (mut successes, mut recent_loss) = (0u64, None);
         while self.state.step < end {
             if self.stop.as_ref().is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed)) {
-                if last_checkpoint.as_ref().is_none_or(|_| !self.state.step.is_multiple_of(self.cfg.checkpoint_every)) {
+                // The step may already have its checkpoint (a checkpoint step, or a resume
+                // that is stopped at once); otherwise write one now.
+                let here = self.dir.join("checkpoints").join(checkpoint_name(self.state.step));
+                if here.is_dir() {
+                    last_checkpoint = Some(here);
+                } else {
                     metrics.flush().map_err(|e| TrainError::io(&metrics_path, e))?;
                     last_checkpoint = Some(self.checkpoint()?);
                     self.write_curves()?;
@@ -520,7 +534,7 @@ impl Trainer {
     /// Writes a checkpoint of the current state; returns its directory.
     pub fn checkpoint(&self) -> Result<PathBuf, TrainError> {
         let root = self.dir.join("checkpoints");
-        let name = format!("step-{:08}", self.state.step);
+        let name = checkpoint_name(self.state.step);
         let tmp = root.join(format!("{name}.tmp"));
         let _ = std::fs::remove_dir_all(&tmp);
         std::fs::create_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;

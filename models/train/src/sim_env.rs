@@ -86,11 +86,7 @@ impl SimGraspEnv {
             .map_err(|e| TrainError::Config(format!("calibration {}: {e}", calibration.display())))?;
         let projector = HeightmapProjector::new(&calibration)
             .map_err(|e| TrainError::Config(format!("heightmap projection of the calibration: {e}")))?;
-        let config = EnvConfig {
-            scenario,
-            rules: hpsg_sim::env::EpisodeRules { max_attempts: rules.max_attempts, stuck_after: rules.stuck_after },
-            ..EnvConfig::default()
-        };
+        let config = EnvConfig { scenario, rules, ..EnvConfig::default() };
         let env = SimEnv::new(config).map_err(env_err("starting the MuJoCo cell"))?;
         // Frames are validated right after rendering; the age limit guards against clocks,
         // not against a slow renderer, so it is generous here.
