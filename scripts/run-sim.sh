@@ -6,5 +6,6 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 ./scripts/setup.sh
-cargo build --release --locked -p hpsg-controller
+# The controller (`hpsg`, no MuJoCo) and the twin (`hpsg-twin`, MuJoCo + EGL) side by side.
+cargo build --release --locked -p hpsg-controller -p hpsg-sim --bin hpsg --bin hpsg-twin
 exec "${CARGO_TARGET_DIR:-target}/release/hpsg" sim "$@"

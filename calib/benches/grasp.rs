@@ -1,13 +1,18 @@
-//! UR5e kinematics per call and a full grasp plan (pixel -> pose -> IK for both symmetric
-//! yaws -> envelope), DESIGN §3, step 7.
+//! UR5e kinematics per call and a full grasp plan (pixel -> pose -> IK of every waypoint
+//! for both symmetric yaws -> the guard's path checks), DESIGN §3, step 7.
 //!
 //! `cargo bench -p hpsg-calib --bench grasp`
 
 use criterion::{Criterion, black_box, criterion_group, criterion_main};
 use hpsg_calib::prelude::*;
+use hpsg_hal::arm::MotionLimits;
+use hpsg_hal::geometry::UrPose;
+use hpsg_hal::grasp::GraspPrimitiveConfig;
 use hpsg_hal::kinematics::UrParams;
+use std::f64::consts::PI;
 
-const HOME: [f64; 6] = [2.871, -1.590, 1.693, -1.672, -1.571, 0.0];
+/// The sim cell's home (cells/sim.toml `[motion]`).
+const HOME: [f64; 6] = [-0.6560, -1.5557, -1.4450, -1.7117, PI / 2.0, 2.4856];
 
 fn bench(c: &mut Criterion) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/cells/sim.toml");
@@ -26,8 +31,23 @@ fn bench(c: &mut Criterion) {
     heightmap.valid.fill(true);
     heightmap.height.fill(0.03);
     let action = GraspAction { rotation: 5, row: 60, col: 170 };
+    let primitive = GraspPrimitiveConfig {
+        home: HOME,
+        dropoff: UrPose::from_array([0.45, -0.53, 0.22, PI, 0.0, 0.0]),
+        pre_grasp_height_m: 0.12,
+        lift_z_m: 0.25,
+        transit: MotionLimits::TRANSIT,
+        fine: MotionLimits::FINE,
+        lift: MotionLimits::LIFT,
+        descent_stop_force_n: Some(25.0),
+        close_speed: 1.0,
+        close_force: 1.0,
+        open_speed: 1.0,
+        open_force: 0.5,
+    };
+    // Both yaws, four waypoints each, every segment checked by the guard.
     c.bench_function("grasp/plan_action", |b| {
-        b.iter(|| plan_action(&cal, black_box(&heightmap), action, &HOME).expect("plan"))
+        b.iter(|| plan_action(&cal, black_box(&heightmap), action, &HOME, &primitive).expect("plan"))
     });
 }
 

@@ -28,7 +28,7 @@
 
 use crate::camera::{CameraModel, Distortion, Intrinsics};
 use crate::error::CalibError;
-use crate::grasp::{NUM_ROTATIONS, rotation_yaw};
+use crate::grasp::{ROTATIONS, rotation_yaw};
 use crate::safety::SafetyEnvelope;
 use crate::workspace::Workspace;
 use hpsg_hal::frame::{MAX_HEIGHT, MAX_WIDTH};
@@ -308,7 +308,7 @@ impl Calibration {
         let z_high = (w.z_top + self.grasp.z_offset_m).max(z_low);
         for z in [z_low, z_high] {
             for &(x, y) in &points {
-                for r in 0..NUM_ROTATIONS {
+                for r in 0..ROTATIONS {
                     let yaw = rotation_yaw(r).unwrap_or(0.0);
                     let mut first_err = None;
                     let mut ok = false;

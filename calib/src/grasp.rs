@@ -9,10 +9,12 @@
 //!    unknown, and descending to the table there could hit an object the camera did not see.
 //! 3. [`GraspTarget::base_from_tcp`]: TCP pointing straight down, tool x (the fingers'
 //!    closing direction) at `yaw` counter-clockwise about base +z, seen from above.
-//! 4. [`plan_grasp`]: envelope check of the TCP pose, then `base_from_flange =
-//!    base_from_tcp * tcp_from_flange` and IK nearest the current joints. The 2F-85 is
-//!    symmetric, so `yaw` and `yaw + 180 deg` are the same grasp: both are solved and the one
-//!    whose joints (wrist 3 above all) stay within limits and nearest the current joints wins.
+//! 4. [`plan_grasp`]: envelope check of the TCP pose, then IK **once** for every waypoint
+//!    of the primitive — pre-grasp (nearest the current joints), grasp (nearest the
+//!    pre-grasp), lift, drop-off — and the guard's check of every segment the arm will run
+//!    ([`crate::guard::MotionGuard`]). The 2F-85 is symmetric, so `yaw` and `yaw + 180 deg`
+//!    are the same grasp: both are planned and the valid one nearest the current joints (wrist
+//!    3 above all) wins. The result is the [`GraspPlan`] the arm executes as it is.
 //!
 //! # Rotation index convention (shared with the models crate)
 //!
@@ -23,24 +25,28 @@
 //! counter-clockwise yaw in the base frame is a clockwise rotation of the drawn image.
 
 use crate::config::Calibration;
+use crate::guard::{MotionGuard, PathCheckSum, PathError};
 use crate::heightmap::Heightmap;
 use crate::safety::EnvelopeError;
-use hpsg_hal::geometry::{UrPose, top_down, wrap_angle, yaw_of};
+use hpsg_hal::geometry::{wrap_angle, yaw_of};
+pub use hpsg_hal::grasp::GraspPlan;
+use hpsg_hal::grasp::{GraspCommand, GraspPrimitiveConfig};
 use hpsg_hal::kinematics::{Joints, KinematicsError, joint_distance_sq};
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
-/// Number of grasp rotations (the paper's 8 bins).
-pub const NUM_ROTATIONS: usize = 8;
+/// Number of grasp rotations (the paper's 8 bins): the one constant for the planner, the
+/// models' pre/post-processing and the Q maps.
+pub const ROTATIONS: usize = 8;
 
 /// Yaw step between rotation bins: 22.5 deg.
-pub const ROTATION_STEP_RAD: f64 = PI / NUM_ROTATIONS as f64;
+pub const ROTATION_STEP_RAD: f64 = PI / ROTATIONS as f64;
 
 /// Why a grasp cannot be planned.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GraspError {
-    #[error("rotation index {0} outside 0..{NUM_ROTATIONS}")]
+    #[error("rotation index {0} outside 0..{ROTATIONS}")]
     InvalidRotation(usize),
     #[error("heightmap cell ({row}, {col}) outside the {size}x{size} grid")]
     OutsideHeightmap { row: usize, col: usize, size: usize },
@@ -55,21 +61,36 @@ pub enum GraspError {
     #[error(transparent)]
     Envelope(#[from] EnvelopeError),
     #[error("grasp at yaw {yaw_deg:.1} deg unreachable: {error}; at yaw + 180 deg: {flipped_error}")]
-    Unreachable { yaw_deg: f64, error: KinematicsError, flipped_error: KinematicsError },
+    Unreachable { yaw_deg: f64, error: WaypointError, flipped_error: WaypointError },
 }
 
-/// Yaw (rad) of rotation index `rotation`.
+/// Why one yaw's plan failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WaypointError {
+    #[error("{error} at the {waypoint} pose")]
+    Ik { waypoint: &'static str, error: KinematicsError },
+    #[error("{segment} refused: {error}")]
+    Path { segment: &'static str, error: PathError },
+}
+
+/// Yaw (rad) of rotation index `rotation`, checked.
 pub fn rotation_yaw(rotation: usize) -> Result<f64, GraspError> {
-    if rotation >= NUM_ROTATIONS {
+    if rotation >= ROTATIONS {
         return Err(GraspError::InvalidRotation(rotation));
     }
-    Ok(rotation as f64 * ROTATION_STEP_RAD)
+    Ok(bin_yaw_rad(rotation))
+}
+
+/// Yaw (rad) of bin `rotation`, modulo [`ROTATIONS`] (the one yaw helper; for indices
+/// already known to be in range, e.g. loops over the bins).
+pub fn bin_yaw_rad(rotation: usize) -> f64 {
+    (rotation % ROTATIONS) as f64 * ROTATION_STEP_RAD
 }
 
 /// Nearest rotation index of a tool yaw, modulo 180 deg (the gripper's symmetry).
 pub fn yaw_to_rotation(yaw: f64) -> usize {
     let bins = (yaw.rem_euclid(PI) / ROTATION_STEP_RAD).round() as usize;
-    bins % NUM_ROTATIONS
+    bins % ROTATIONS
 }
 
 /// A policy action: rotation bin and heightmap cell.
@@ -80,21 +101,19 @@ pub struct GraspAction {
     pub col: usize,
 }
 
-/// A grasp in the base frame: TCP position (m) and tool yaw (rad).
+/// Where an action aims: the grasp pose at the bin's yaw, and the surface under it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct GraspTarget {
-    pub x: f64,
-    pub y: f64,
-    pub z: f64,
-    pub yaw_rad: f64,
+    /// Grasp point (m) and the bin's yaw (rad); the plan may execute its 180 deg twin.
+    pub pose: GraspCommand,
     /// Heightmap height at the cell (m above the table).
     pub surface_height_m: f64,
 }
 
 impl GraspTarget {
-    /// TCP pose pointing down at the target, tool x at `yaw_rad`.
+    /// TCP pose pointing down at the target, tool x at the bin's yaw.
     pub fn base_from_tcp(&self) -> Isometry3<f64> {
-        top_down(Vector3::new(self.x, self.y, self.z), self.yaw_rad)
+        self.pose.base_from_tcp()
     }
 }
 
@@ -121,7 +140,7 @@ pub fn grasp_target(cal: &Calibration, heightmap: &Heightmap, action: GraspActio
     let g = cal.grasp();
     // VPG's rule: aim below the top surface, never below the planning floor.
     let z = ws.z_bottom + (surface + g.z_offset_m).max(g.min_height_above_table_m);
-    Ok(GraspTarget { x, y, z, yaw_rad: yaw, surface_height_m: surface })
+    Ok(GraspTarget { pose: GraspCommand { x, y, z, yaw }, surface_height_m: surface })
 }
 
 /// The inverse of steps 2-3: the action whose cell contains the TCP position and whose
@@ -135,67 +154,89 @@ pub fn action_of(cal: &Calibration, base_from_tcp: &Isometry3<f64>) -> Result<Gr
     Ok(GraspAction { rotation: yaw_to_rotation(yaw_of(base_from_tcp)), row, col })
 }
 
-/// A grasp ready for the motion side: poses, the executed yaw and the joint target.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GraspPlan {
-    pub target: GraspTarget,
-    /// The yaw actually executed: `target.yaw_rad` or its 180 deg twin (wrapped to (-pi, pi]).
-    pub yaw_rad: f64,
-    /// Whether the 180 deg twin was chosen.
-    pub flipped: bool,
-    pub base_from_tcp: Isometry3<f64>,
-    pub base_from_flange: Isometry3<f64>,
-    /// IK solution nearest the current joints, within the limits.
-    pub joints: Joints,
+/// One yaw's plan: IK of every waypoint and the guard's check of every segment.
+fn plan_yaw(
+    cal: &Calibration,
+    guard: &MotionGuard,
+    at: &GraspCommand,
+    current: &Joints,
+    primitive: &GraspPrimitiveConfig,
+) -> Result<GraspPlan, WaypointError> {
+    let robot = cal.robot();
+    let tcp_from_flange = cal.flange_from_tcp().inverse();
+    let ik = |waypoint: &'static str, base_from_tcp: Isometry3<f64>, near: &Joints| {
+        robot
+            .ik_nearest(&(base_from_tcp * tcp_from_flange), near)
+            .map_err(|error| WaypointError::Ik { waypoint, error })
+    };
+    let pre_grasp = ik("pre-grasp", at.above(primitive.pre_grasp_height_m), current)?;
+    let at_grasp = ik("grasp", at.base_from_tcp(), &pre_grasp)?;
+    let lift_height = (primitive.lift_z_m - at.z).max(primitive.pre_grasp_height_m);
+    let lift = ik("lift", at.above(lift_height), &at_grasp)?;
+    // Validated with the primitive config; an invalid pose is refused like an unreachable one.
+    let dropoff_pose = primitive.dropoff.to_isometry().map_err(|_| WaypointError::Ik {
+        waypoint: "drop-off",
+        error: KinematicsError::NotFinite { what: "drop-off pose" },
+    })?;
+    let dropoff = ik("drop-off", dropoff_pose, &lift)?;
+    let mut verdict = PathCheckSum::default();
+    let segments: [(&'static str, bool, &Joints, &Joints); 6] = [
+        ("approach", false, current, &pre_grasp),
+        ("descent", true, &pre_grasp, &at_grasp),
+        ("lift", true, &at_grasp, &lift),
+        ("carry", false, &lift, &dropoff),
+        ("return from the drop-off", false, &dropoff, &primitive.home),
+        ("return after a miss", false, &lift, &primitive.home),
+    ];
+    for (segment, linear, from, to) in segments {
+        let check = if linear { guard.check_linear_path(from, to) } else { guard.check_joint_path(from, to) };
+        verdict.add(check.map_err(|error| WaypointError::Path { segment, error })?);
+    }
+    Ok(GraspPlan {
+        grasp: *at,
+        flipped: false,
+        start: *current,
+        pre_grasp,
+        at_grasp,
+        lift,
+        dropoff,
+        verdict: verdict.verdict(),
+    })
 }
 
-impl GraspPlan {
-    /// The TCP pose as the pendant shows it.
-    pub fn tcp_pose(&self) -> UrPose {
-        UrPose::from_isometry(&self.base_from_tcp)
-    }
-    /// The flange pose as the pendant shows it (TCP offset zero).
-    pub fn flange_pose(&self) -> UrPose {
-        UrPose::from_isometry(&self.base_from_flange)
-    }
-}
-
-/// Step 4: envelope check, IK for both symmetric yaws, the nearer valid one wins.
-pub fn plan_grasp(cal: &Calibration, target: &GraspTarget, current: &Joints) -> Result<GraspPlan, GraspError> {
+/// Step 4: envelope check of the grasp pose, then the whole primitive planned for both
+/// symmetric yaws; the valid one nearest the current joints wins.
+pub fn plan_grasp(
+    cal: &Calibration,
+    target: &GraspTarget,
+    current: &Joints,
+    primitive: &GraspPrimitiveConfig,
+) -> Result<GraspPlan, GraspError> {
     if current.iter().any(|v| !v.is_finite()) {
         return Err(GraspError::NotFinite { what: "current joints" });
     }
-    let base_from_tcp = target.base_from_tcp();
-    cal.envelope().check_tcp(&base_from_tcp)?;
-    let tcp_from_flange = cal.flange_from_tcp().inverse();
-    let robot = cal.robot();
-    let solve = |yaw: f64| {
-        let tcp = top_down(Vector3::new(target.x, target.y, target.z), yaw);
-        let flange = tcp * tcp_from_flange;
-        robot.ik_nearest(&flange, current).map(|q| (tcp, flange, q))
+    target.pose.validate().map_err(|_| GraspError::NotFinite { what: "grasp target" })?;
+    cal.envelope().check_tcp(&target.base_from_tcp())?;
+    let guard = MotionGuard::for_calibration(cal);
+    let yaw = wrap_angle(target.pose.yaw);
+    let twin = wrap_angle(target.pose.yaw + PI);
+    let at = |yaw: f64| GraspCommand { yaw, ..target.pose };
+    let flip = |mut p: GraspPlan| {
+        p.flipped = true;
+        p
     };
-    let yaw = wrap_angle(target.yaw_rad);
-    let twin = wrap_angle(target.yaw_rad + PI);
-    let plan = |(tcp, flange, q): (Isometry3<f64>, Isometry3<f64>, Joints), yaw: f64, flipped: bool| GraspPlan {
-        target: *target,
-        yaw_rad: yaw,
-        flipped,
-        base_from_tcp: tcp,
-        base_from_flange: flange,
-        joints: q,
-    };
-    match (solve(yaw), solve(twin)) {
+    match (plan_yaw(cal, &guard, &at(yaw), current, primitive), plan_yaw(cal, &guard, &at(twin), current, primitive)) {
         (Ok(a), Ok(b)) => {
-            if joint_distance_sq(&b.2, current) < joint_distance_sq(&a.2, current) {
-                Ok(plan(b, twin, true))
+            if joint_distance_sq(&b.pre_grasp, current) < joint_distance_sq(&a.pre_grasp, current) {
+                Ok(flip(b))
             } else {
-                Ok(plan(a, yaw, false))
+                Ok(a)
             }
         }
-        (Ok(a), Err(_)) => Ok(plan(a, yaw, false)),
-        (Err(_), Ok(b)) => Ok(plan(b, twin, true)),
+        (Ok(a), Err(_)) => Ok(a),
+        (Err(_), Ok(b)) => Ok(flip(b)),
         (Err(error), Err(flipped_error)) => {
-            Err(GraspError::Unreachable { yaw_deg: target.yaw_rad.to_degrees(), error, flipped_error })
+            Err(GraspError::Unreachable { yaw_deg: target.pose.yaw.to_degrees(), error, flipped_error })
         }
     }
 }
@@ -206,9 +247,21 @@ pub fn plan_action(
     heightmap: &Heightmap,
     action: GraspAction,
     current: &Joints,
+    primitive: &GraspPrimitiveConfig,
 ) -> Result<GraspPlan, GraspError> {
     let target = grasp_target(cal, heightmap, action)?;
-    plan_grasp(cal, &target, current)
+    plan_grasp(cal, &target, current, primitive)
+}
+
+/// A grasp pose from elsewhere (a scripted policy, a person) planned like an action: the
+/// pose's yaw or its twin, every waypoint solved and checked.
+pub fn plan_pose(
+    cal: &Calibration,
+    pose: &GraspCommand,
+    current: &Joints,
+    primitive: &GraspPrimitiveConfig,
+) -> Result<GraspPlan, GraspError> {
+    plan_grasp(cal, &GraspTarget { pose: *pose, surface_height_m: f64::NAN }, current, primitive)
 }
 
 #[cfg(test)]
@@ -217,13 +270,38 @@ mod tests {
     use crate::config::tests::{edited, sim};
     use crate::projection::HeightmapProjector;
     use crate::synthetic::{Scene, SceneBox, render};
-    use hpsg_hal::geometry::tilt_from_down;
+    use hpsg_hal::geometry::{tilt_from_down, top_down};
     use hpsg_hal::kinematics::JointLimits;
+    use nalgebra::Vector3;
 
-    /// A home pose above the workspace: TCP ~0.3 m over its centre pointing down, elbow up.
-    /// In the UR base frame the workspace (x > 0) lies where the arm points with the base
-    /// turned ~165 deg (at q1 = 0 the arm points along -x).
-    const HOME: Joints = [2.871, -1.590, 1.693, -1.672, -1.571, 0.0];
+    use hpsg_hal::arm::MotionLimits;
+    use hpsg_hal::geometry::UrPose;
+
+    /// The sim cell's home (cells/sim.toml `[motion]`), out of the camera's view.
+    const HOME: Joints = [-0.6560, -1.5557, -1.4450, -1.7117, PI / 2.0, 2.4856];
+
+    /// The sim cell's primitive (cells/sim.toml `[motion]`).
+    pub(crate) fn primitive() -> GraspPrimitiveConfig {
+        GraspPrimitiveConfig {
+            home: HOME,
+            dropoff: UrPose::from_array([0.45, -0.53, 0.22, PI, 0.0, 0.0]),
+            pre_grasp_height_m: 0.12,
+            lift_z_m: 0.25,
+            transit: MotionLimits::TRANSIT,
+            fine: MotionLimits::FINE,
+            lift: MotionLimits::LIFT,
+            descent_stop_force_n: Some(25.0),
+            close_speed: 1.0,
+            close_force: 1.0,
+            open_speed: 1.0,
+            open_force: 0.5,
+        }
+    }
+
+    /// Same arm configuration as HOME (shoulder/elbow/wrist signs): no flip of the arm.
+    fn same_configuration(q: &Joints) -> bool {
+        q[2].signum() == HOME[2].signum() && q[4].signum() == HOME[4].signum()
+    }
 
     fn flat(cal: &Calibration, height: f32) -> Heightmap {
         let mut hm = Heightmap::new(cal.workspace().size);
@@ -237,7 +315,7 @@ mod tests {
         assert_eq!(rotation_yaw(0).unwrap(), 0.0);
         assert!((rotation_yaw(7).unwrap() - 157.5f64.to_radians()).abs() < 1e-12);
         assert_eq!(rotation_yaw(8).unwrap_err().to_string(), "rotation index 8 outside 0..8");
-        for r in 0..NUM_ROTATIONS {
+        for r in 0..ROTATIONS {
             let yaw = rotation_yaw(r).unwrap();
             assert_eq!(yaw_to_rotation(yaw), r);
             // The 180 deg twin is the same bin (symmetric gripper).
@@ -253,7 +331,7 @@ mod tests {
         let n = cal.workspace().size;
         for row in 0..n {
             for col in 0..n {
-                for rotation in 0..NUM_ROTATIONS {
+                for rotation in 0..ROTATIONS {
                     let action = GraspAction { rotation, row, col };
                     let target = grasp_target(&cal, &hm, action).unwrap();
                     assert_eq!(action_of(&cal, &target.base_from_tcp()).unwrap(), action);
@@ -265,11 +343,11 @@ mod tests {
     #[test]
     fn grasp_z_follows_surface_offset_and_floor() {
         let cal = sim();
-        let t = grasp_target(&cal, &flat(&cal, 0.05), GraspAction { rotation: 2, row: 10, col: 20 }).unwrap();
+        let t = grasp_target(&cal, &flat(&cal, 0.05), GraspAction { rotation: 2, row: 10, col: 20 }).unwrap().pose;
         assert!((t.z - 0.02).abs() < 1e-7, "{t:?}"); // 0.05 - 0.03
         assert!((t.x - (0.276 + 20.5 * 0.002)).abs() < 1e-12 && (t.y - (-0.224 + 10.5 * 0.002)).abs() < 1e-12);
-        assert!((t.yaw_rad - 45f64.to_radians()).abs() < 1e-12);
-        let t = grasp_target(&cal, &flat(&cal, 0.0), GraspAction { rotation: 0, row: 10, col: 20 }).unwrap();
+        assert!((t.yaw - 45f64.to_radians()).abs() < 1e-12);
+        let t = grasp_target(&cal, &flat(&cal, 0.0), GraspAction { rotation: 0, row: 10, col: 20 }).unwrap().pose;
         assert!((t.z - 0.015).abs() < 1e-12, "floor: {t:?}");
         let p = t.base_from_tcp();
         assert!(tilt_from_down(&p) < 1e-12);
@@ -299,53 +377,65 @@ mod tests {
         let mut flips = 0;
         for row in (0..224).step_by(37).chain([223]) {
             for col in (0..224).step_by(37).chain([223]) {
-                for rotation in 0..NUM_ROTATIONS {
-                    let plan = plan_action(&cal, &hm, GraspAction { rotation, row, col }, &HOME).unwrap();
-                    assert!(robot.limits.contains(&plan.joints));
-                    // Nearest HOME: same arm configuration, no base swing.
-                    assert!(plan.joints[2] > 0.0 && plan.joints[4] < 0.0, "{:?}", plan.joints);
-                    assert!((plan.joints[0] - HOME[0]).abs() < 60f64.to_radians(), "{:?}", plan.joints);
-                    assert!((plan.joints[5] - HOME[5]).abs() <= PI / 2.0 + 1e-9, "{:?}", plan.joints);
-                    // FK of the joint target, through the TCP offset, lands on the target.
-                    let tcp = robot.fk(&plan.joints) * cal.flange_from_tcp();
+                for rotation in 0..ROTATIONS {
+                    let action = GraspAction { rotation, row, col };
+                    let target = grasp_target(&cal, &hm, action).unwrap();
+                    let plan = plan_action(&cal, &hm, action, &HOME, &primitive()).unwrap();
+                    for q in plan.targets() {
+                        assert!(robot.limits.contains(&q));
+                        assert!(same_configuration(&q), "{q:?}");
+                    }
+                    assert_eq!(plan.start, HOME);
+                    // FK of the grasp joints, through the TCP offset, lands on the target with
+                    // exactly the plan's yaw (the yaw the arm will execute).
+                    let tcp = robot.fk(&plan.at_grasp) * cal.flange_from_tcp();
                     let p = tcp.translation.vector;
-                    let t = &plan.target;
+                    let t = &plan.grasp;
                     assert!((p - Vector3::new(t.x, t.y, t.z)).norm() < 1e-9);
                     assert!(tilt_from_down(&tcp) < 1e-9);
-                    // Same grasp modulo the gripper's symmetry.
-                    let dyaw = wrap_angle(yaw_of(&tcp) - t.yaw_rad);
+                    assert!(wrap_angle(yaw_of(&tcp) - t.yaw).abs() < 1e-9);
+                    // The same grasp as the action's bin, modulo the gripper's symmetry.
+                    let dyaw = wrap_angle(t.yaw - target.pose.yaw);
                     assert!(dyaw.abs() < 1e-9 || (dyaw.abs() - PI).abs() < 1e-9);
                     assert_eq!(plan.flipped, dyaw.abs() > 1.0);
+                    // Pre-grasp straight above, lift higher still, same yaw.
+                    let pre = robot.fk(&plan.pre_grasp) * cal.flange_from_tcp();
+                    assert!((pre.translation.z - t.z - 0.12).abs() < 1e-9);
+                    assert!(wrap_angle(yaw_of(&pre) - t.yaw).abs() < 1e-9);
+                    let lift = robot.fk(&plan.lift) * cal.flange_from_tcp();
+                    assert!(lift.translation.z >= 0.25 - 1e-9);
+                    assert!(plan.verdict.samples_checked > 100 && plan.verdict.min_clearance_m >= 0.0);
                     flips += plan.flipped as usize;
-                    cal.envelope().check_tcp(&plan.base_from_tcp).unwrap();
+                    cal.envelope().check_tcp(&tcp).unwrap();
                 }
             }
         }
-        // With the twin available wrist 3 never turns more than 90 deg from HOME, so about half
-        // of the yaws are executed as their twin.
+        // With the twin available the wrist takes the shorter way, so some yaws are executed
+        // as their twin.
         assert!(flips > 0);
     }
 
     #[test]
     fn symmetric_twin_keeps_wrist_3_within_tight_limits() {
-        // A cell whose wrist 3 may only turn +-95 deg (e.g. a camera cable on the gripper).
+        // A cell whose wrist 3 may only turn +-95 deg around home (e.g. a camera cable on the gripper).
         let text = edited(
             "kinematics = \"sim\"",
-            "kinematics = \"sim\"\njoint_limits_deg = [[-360, 360], [-360, 360], [-180, 180], [-360, 360], [-360, 360], [-95, 95]]",
+            "kinematics = \"sim\"\njoint_limits_deg = [[-360, 360], [-360, 360], [-180, 180], [-360, 360], [-360, 360], [47, 237]]",
         );
         let cal = Calibration::from_toml_str(&text).unwrap();
         let hm = flat(&cal, 0.04);
         let lim = cal.robot().limits;
         let mut flipped = 0;
-        for rotation in 0..NUM_ROTATIONS {
+        for rotation in 0..ROTATIONS {
             for (row, col) in [(20, 20), (112, 112), (200, 40)] {
                 let action = GraspAction { rotation, row, col };
-                let plan = plan_action(&cal, &hm, action, &HOME).unwrap();
-                assert!(plan.joints[5] >= lim.lower[5] && plan.joints[5] <= lim.upper[5]);
-                // The plan keeps HOME's arm configuration (elbow up, wrist 2 negative, base
-                // within 45 deg): the twin absorbed the yaw instead of a wrist flip.
-                assert!(plan.joints[2] > 0.0 && plan.joints[4] < 0.0, "{:?}", plan.joints);
-                assert!((plan.joints[0] - HOME[0]).abs() < 45f64.to_radians(), "{:?}", plan.joints);
+                let plan = plan_action(&cal, &hm, action, &HOME, &primitive()).unwrap();
+                for q in plan.targets() {
+                    assert!(q[5] >= lim.lower[5] && q[5] <= lim.upper[5]);
+                    // The plan keeps HOME's arm configuration: the twin absorbed the yaw
+                    // instead of a wrist flip.
+                    assert!(same_configuration(&q), "{q:?}");
+                }
                 flipped += plan.flipped as usize;
             }
         }
@@ -356,13 +446,13 @@ mod tests {
     #[test]
     fn envelope_and_reach_failures_are_errors_not_clamps() {
         let cal = sim();
-        let below = GraspTarget { x: 0.5, y: 0.0, z: 0.005, yaw_rad: 0.0, surface_height_m: 0.0 };
-        let e = plan_grasp(&cal, &below, &HOME).unwrap_err();
+        let below = GraspTarget { pose: GraspCommand { x: 0.5, y: 0.0, z: 0.005, yaw: 0.0 }, surface_height_m: 0.0 };
+        let e = plan_grasp(&cal, &below, &HOME, &primitive()).unwrap_err();
         assert!(matches!(e, GraspError::Envelope(_)), "{e}");
         assert!(e.to_string().contains("below the minimum 0.0100 m above the table"), "{e}");
         // Inside the envelope's box but beyond the arm: reported for both yaws.
-        let far = GraspTarget { x: 0.8, y: 0.3, z: 0.55, yaw_rad: 0.3, surface_height_m: 0.0 };
-        let e = plan_grasp(&cal, &far, &HOME).unwrap_err();
+        let far = GraspTarget { pose: GraspCommand { x: 0.8, y: 0.3, z: 0.55, yaw: 0.3 }, surface_height_m: 0.0 };
+        let e = plan_grasp(&cal, &far, &HOME, &primitive()).unwrap_err();
         assert!(matches!(e, GraspError::Unreachable { .. }), "{e}");
         assert!(e.to_string().starts_with("grasp at yaw 17.2 deg unreachable: pose unreachable"), "{e}");
     }
@@ -386,8 +476,8 @@ mod tests {
             let action = action_of(&cal, &target).unwrap();
             let i = hm.index(action.row, action.col);
             assert!((hm.height[i] - 0.01).abs() < 1e-3, "marker not seen at its cell: {}", hm.height[i]);
-            let plan = plan_action(&cal, &hm, action, &HOME).unwrap();
-            let tcp = cal.robot().fk(&plan.joints) * cal.flange_from_tcp();
+            let plan = plan_action(&cal, &hm, action, &HOME, &primitive()).unwrap();
+            let tcp = cal.robot().fk(&plan.at_grasp) * cal.flange_from_tcp();
             let p = tcp.translation.vector;
             let err = ((p.x - mx).powi(2) + (p.y - my).powi(2)).sqrt();
             assert!(err < 2e-3, "TCP {err} m from the marker");

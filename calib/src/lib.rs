@@ -13,6 +13,7 @@
 //! | [`projection`] | RGB-D frame -> heightmap, precomputed rays, allocation-free |
 //! | [`grasp`] | (rotation, row, col) -> grasp target -> TCP/flange pose -> IK, yaw symmetry |
 //! | [`safety`] | the envelope every commanded TCP pose is checked against |
+//! | [`guard`] | the path check of every motion, and the arm wrapper that enforces it |
 //! | [`solve`] | `base_from_camera` + depth scale from point pairs (Umeyama + RANSAC) |
 //! | [`synthetic`] | RGB-D frames of boxes on a table rendered through a camera model (tests, benches) |
 //!
@@ -30,8 +31,9 @@
 //! # let frame: hpsg_hal::frame::FrameView<'_> = todo!();
 //! let stats = projector.project(&frame, &mut heightmap)?; // per frame, no allocation
 //! let action = GraspAction { rotation: 3, row: 100, col: 120 }; // from the policy
-//! let plan = plan_action(&cal, &heightmap, action, &[0.0, -1.57, 1.57, -1.57, -1.57, 0.0])?;
-//! println!("{} -> joints {:?}", plan.tcp_pose(), plan.joints);
+//! # let primitive: hpsg_hal::grasp::GraspPrimitiveConfig = todo!();
+//! let plan = plan_action(&cal, &heightmap, action, &[0.0, -1.57, 1.57, -1.57, -1.57, 0.0], &primitive)?;
+//! println!("yaw {:.1} deg -> grasp joints {:?}", plan.grasp.yaw.to_degrees(), plan.at_grasp);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
@@ -39,6 +41,7 @@ pub mod camera;
 pub mod config;
 pub mod error;
 pub mod grasp;
+pub mod guard;
 pub mod heightmap;
 pub mod projection;
 pub mod safety;
@@ -64,9 +67,10 @@ pub mod prelude {
     pub use crate::config::{CALIBRATION_FILE_VERSION, Calibration, CalibrationFile};
     pub use crate::error::CalibError;
     pub use crate::grasp::{
-        GraspAction, GraspError, GraspPlan, GraspTarget, NUM_ROTATIONS, action_of, grasp_target, plan_action,
-        plan_grasp,
+        GraspAction, GraspError, GraspPlan, GraspTarget, ROTATIONS, action_of, grasp_target, plan_action, plan_grasp,
+        plan_pose,
     };
+    pub use crate::guard::{GuardedArm, MotionGuard};
     pub use crate::heightmap::{HEIGHTMAP_SIZE, Heightmap};
     pub use crate::projection::{HeightmapProjector, ProjectionError, ProjectionStats};
     pub use crate::safety::{EnvelopeError, SafetyEnvelope, Violation};

@@ -117,6 +117,17 @@ impl SafetyEnvelope {
         self.z[0].max(self.table_z + self.min_height_above_table)
     }
 
+    /// Distance (m) of the TCP position to the nearest face of the allowed region (box
+    /// faces and the table minimum): how far inside it is. Only meaningful for poses that
+    /// pass [`Self::check_tcp`].
+    pub fn clearance_m(&self, base_from_tcp: &Isometry3<f64>) -> f64 {
+        let p = base_from_tcp.translation.vector;
+        let z_floor = self.min_z();
+        [p.x - self.x[0], self.x[1] - p.x, p.y - self.y[0], self.y[1] - p.y, p.z - z_floor, self.z[1] - p.z]
+            .into_iter()
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Checks one commanded TCP pose (`base_from_tcp`).
     pub fn check_tcp(&self, base_from_tcp: &Isometry3<f64>) -> Result<(), EnvelopeError> {
         self.check_violation(base_from_tcp).map_err(|violation| EnvelopeError { waypoint: None, violation })
@@ -171,6 +182,8 @@ mod tests {
         assert!(e.check_tcp(&top_down(Vector3::new(0.5, 0.0, 0.1), 1.0)).is_ok());
         assert!(e.check_tcp(&top_down(Vector3::new(0.2, -0.3, 0.01), 0.0)).is_ok());
         assert_eq!(e.min_z(), 0.01);
+        assert!((e.clearance_m(&top_down(Vector3::new(0.5, 0.0, 0.1), 1.0)) - 0.09).abs() < 1e-12);
+        assert!((e.clearance_m(&top_down(Vector3::new(0.25, 0.0, 0.3), 1.0)) - 0.05).abs() < 1e-12);
     }
 
     #[test]

@@ -19,60 +19,113 @@
 //! | `NoAction` (every action masked) | end the episode: nothing graspable in view |
 //! | `Unplannable` (IK failure, envelope violation) | no motion; a failed attempt, the scene unchanged |
 //! | `GripperFault` | retreat home, re-activate the gripper once; stop if that fails |
+//! | `EnvelopeRefusal` (the guard refused a motion mid-primitive), `DeviceTimeout`, `DeviceRefused` | retreat home, re-activate the gripper; stop if that fails |
 //! | `ProtectiveStop` | stay stopped; clear it and go home once per episode; stop on a second one |
-//! | `DeviceLink` (device not answering) or motion timeout | stop |
+//! | `DeviceLink` (device not answering), `MotionTimeout`, `Halted` | stop |
+//! | `PerceptionGone` / `PerceptionTimeout` (the perception thread died or hangs) | stop |
+//!
+//! Faults that come from a device carry the device and the primitive's phase
+//! ([`AttemptRecord::fault_device`], [`AttemptRecord::fault_phase`]).
 //!
 //! A grasp is only executed if it was planned from a frame captured after the arm left the
 //! camera's view ([`crate::perception`] enforces this), and only the most recent plan is
 //! ever sent: a plan that missed its budget never reaches the motion side.
 
-use crate::motion::{MotionDone, MotionJob};
+use crate::motion::{MotionDone, MotionError, MotionJob};
 use crate::perception::{PerceptionFault, PerceptionRequest, PlannedGrasp};
 use crossbeam_channel::{Receiver, Sender};
-use hpsg_hal::devices::{GraspCommand, GraspReport};
+use hpsg_calib::config::Calibration;
+use hpsg_calib::grasp::plan_pose;
+use hpsg_hal::devices::{
+    ArmError, Device, DeviceFaultKind, GraspCommand, GraspFault, GraspPhase, GraspPlan, GraspPrimitiveConfig,
+    GraspReport, GripperError, PrimitiveError,
+};
 use hpsg_hal::kinematics::Joints;
+pub use hpsg_hal::link::AttemptTruth;
 use serde::Serialize;
 use std::time::{Duration, Instant};
 
 /// Faults of the cell (see the module docs for the reactions).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, strum::IntoStaticStr, strum::EnumIter)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum CellFault {
     FrameTimeout,
     CameraGone,
     ModelRuntime,
+    PerceptionGone,
+    PerceptionTimeout,
     NoAction,
     Unplannable,
+    EnvelopeRefusal,
     GripperFault,
     ProtectiveStop,
+    DeviceTimeout,
+    DeviceRefused,
     DeviceLink,
     MotionTimeout,
+    Halted,
 }
 
 impl CellFault {
     /// snake_case name, as in the records' JSON and the report.
     pub fn name(self) -> &'static str {
-        match self {
-            CellFault::FrameTimeout => "frame_timeout",
-            CellFault::CameraGone => "camera_gone",
-            CellFault::ModelRuntime => "model_runtime",
-            CellFault::NoAction => "no_action",
-            CellFault::Unplannable => "unplannable",
-            CellFault::GripperFault => "gripper_fault",
-            CellFault::ProtectiveStop => "protective_stop",
-            CellFault::DeviceLink => "device_link",
-            CellFault::MotionTimeout => "motion_timeout",
+        self.into()
+    }
+
+    /// The cell fault of a fault the primitive recorded mid-way.
+    pub fn of_grasp_fault(f: &GraspFault) -> Self {
+        match f.kind {
+            DeviceFaultKind::ProtectiveStop => Self::ProtectiveStop,
+            DeviceFaultKind::GripperFault => Self::GripperFault,
+            DeviceFaultKind::EnvelopeRefusal => Self::EnvelopeRefusal,
+            DeviceFaultKind::Timeout => Self::DeviceTimeout,
+            DeviceFaultKind::Transport => Self::DeviceLink,
+            DeviceFaultKind::Refused => Self::DeviceRefused,
+            DeviceFaultKind::Halted => Self::Halted,
         }
+    }
+
+    /// The cell fault of a motion job that failed as a whole, with the device it came from.
+    pub fn of_motion_error(e: &MotionError) -> (Self, Option<Device>) {
+        let arm = |e: &ArmError| match DeviceFaultKind::of_arm(e) {
+            DeviceFaultKind::ProtectiveStop => Self::ProtectiveStop,
+            DeviceFaultKind::EnvelopeRefusal => Self::EnvelopeRefusal,
+            DeviceFaultKind::Timeout => Self::DeviceTimeout,
+            DeviceFaultKind::Transport => Self::DeviceLink,
+            DeviceFaultKind::Halted => Self::Halted,
+            DeviceFaultKind::GripperFault | DeviceFaultKind::Refused => Self::DeviceRefused,
+        };
+        let gripper = |e: &GripperError| match DeviceFaultKind::of_gripper(e) {
+            DeviceFaultKind::GripperFault => Self::GripperFault,
+            DeviceFaultKind::Timeout => Self::DeviceTimeout,
+            DeviceFaultKind::Transport => Self::DeviceLink,
+            _ => Self::DeviceRefused,
+        };
+        match e {
+            MotionError::Refused(PrimitiveError::Arm(a)) | MotionError::Arm { source: a, .. } => {
+                (arm(a), Some(Device::Arm))
+            }
+            MotionError::Refused(PrimitiveError::Gripper(g)) | MotionError::Gripper { source: g, .. } => {
+                (gripper(g), Some(Device::Gripper))
+            }
+            MotionError::GripperFault(_) => (Self::GripperFault, Some(Device::Gripper)),
+            MotionError::Refused(_) => (Self::DeviceRefused, None),
+        }
+    }
+
+    /// Faults after which the cell retreats home and re-activates the gripper.
+    fn retreats(self) -> bool {
+        matches!(self, Self::GripperFault | Self::EnvelopeRefusal | Self::DeviceTimeout | Self::DeviceRefused)
     }
 }
 
-/// Ground truth of one attempt, when the device can tell (the MuJoCo twin).
-#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
-pub struct AttemptTruth {
-    pub success: bool,
-    pub collision: bool,
-    pub scene_changed: bool,
-    pub objects_remaining: usize,
+/// Plans grasps that come as poses (the scripted policy) exactly as perception plans
+/// actions: the same calibration, primitive and checks.
+#[derive(Debug, Clone)]
+pub struct PosePlanner {
+    pub calibration: Calibration,
+    pub primitive: GraspPrimitiveConfig,
 }
 
 /// Something that knows the truth about the scene (the twin; `None` on a real cell).
@@ -98,8 +151,11 @@ pub struct AttemptRecord {
     /// `(rotation, row, col)` and Q.
     pub action: Option<[f64; 4]>,
     pub selection: Option<&'static str>,
+    /// The grasp pose as executed (the plan's, with its chosen yaw).
     pub command: Option<GraspCommand>,
-    pub joints: Option<Joints>,
+    /// The plan the motion side executed: the joints of every waypoint and the envelope's
+    /// verdict.
+    pub plan: Option<GraspPlan>,
     pub refused_candidates: u32,
     /// Perception stage times (ms), [`crate::telemetry::STAGES`] order.
     pub stage_ms: Option<[f64; 9]>,
@@ -109,6 +165,10 @@ pub struct AttemptRecord {
     pub truth: Option<AttemptTruth>,
     pub fault: Option<CellFault>,
     pub fault_message: Option<String>,
+    /// The device a device fault came from.
+    pub fault_device: Option<Device>,
+    /// The primitive's phase when a device fault happened.
+    pub fault_phase: Option<GraspPhase>,
     /// Wall time of the whole attempt (perceive → motion done), s.
     pub wall_s: f64,
     /// Overlay picture, relative to the report.
@@ -120,29 +180,40 @@ impl AttemptRecord {
         self.fault = Some(fault);
         self.fault_message = Some(message);
     }
+
+    fn set_device_fault(
+        &mut self,
+        fault: CellFault,
+        device: Option<Device>,
+        phase: Option<GraspPhase>,
+        message: String,
+    ) {
+        self.set_fault(fault, message);
+        self.fault_device = device;
+        self.fault_phase = phase;
+    }
 }
 
 /// Why an episode ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, strum::IntoStaticStr)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum EpisodeEnd {
     Cleared,
     AttemptLimit,
     Stuck,
     NothingGraspable,
+    /// A fault stopped the run.
     Stopped,
+    /// SIGINT / SIGTERM: the attempt in progress finished (the arm home), then the run
+    /// ended.
+    Interrupted,
 }
 
 impl EpisodeEnd {
     /// snake_case name, as in the records' JSON and the report.
     pub fn name(self) -> &'static str {
-        match self {
-            EpisodeEnd::Cleared => "cleared",
-            EpisodeEnd::AttemptLimit => "attempt_limit",
-            EpisodeEnd::Stuck => "stuck",
-            EpisodeEnd::NothingGraspable => "nothing_graspable",
-            EpisodeEnd::Stopped => "stopped",
-        }
+        self.into()
     }
 }
 
@@ -155,6 +226,8 @@ pub struct EpisodeRecord {
     pub attempts: u32,
     pub successes: u32,
     pub collisions: u32,
+    /// Objects that left the workspace other than by a grasp (pushed off), ground truth.
+    pub objects_lost: u32,
     pub stop_fault: Option<CellFault>,
 }
 
@@ -183,6 +256,17 @@ pub struct Supervisor {
     pub oracle: bool,
     /// Where to save a picture of the scene at the end of each episode.
     pub picture_dir: Option<std::path::PathBuf>,
+    /// Plans the scripted policy's poses.
+    pub planner: Option<PosePlanner>,
+    /// Set by SIGINT / SIGTERM: no new attempt starts; the one in progress finishes.
+    pub interrupt: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Supervisor {
+    /// Whether an interrupt (SIGINT / SIGTERM) asked the run to end.
+    pub fn interrupted(&self) -> bool {
+        self.interrupt.load(std::sync::atomic::Ordering::Relaxed)
+    }
 }
 
 const MAX_FRAME_TIMEOUTS: u32 = 3;
@@ -201,7 +285,8 @@ impl Supervisor {
             ));
         }
         if let Err(e) = &done.result {
-            return Err((CellFault::DeviceLink, format!("homing failed: {e}")));
+            let (fault, _) = CellFault::of_motion_error(e);
+            return Err((fault, format!("homing failed: {e}")));
         }
         self.after_motion(&done);
         Ok(done)
@@ -228,9 +313,15 @@ impl Supervisor {
                 PerceptionRequest { not_before_ns: self.out_of_view_ns, joints: self.joints, epsilon: self.epsilon };
             self.perception_tx
                 .send(req)
-                .map_err(|_| (CellFault::ModelRuntime, "perception thread is gone".to_string()))?;
-            let reply = self.perception_rx.recv_timeout(self.perception_deadline).map_err(|_| {
-                (CellFault::ModelRuntime, format!("perception did not answer within {:?}", self.perception_deadline))
+                .map_err(|_| (CellFault::PerceptionGone, "perception thread is gone".to_string()))?;
+            let reply = self.perception_rx.recv_timeout(self.perception_deadline).map_err(|e| match e {
+                crossbeam_channel::RecvTimeoutError::Disconnected => {
+                    (CellFault::PerceptionGone, "perception thread is gone".to_string())
+                }
+                crossbeam_channel::RecvTimeoutError::Timeout => (
+                    CellFault::PerceptionTimeout,
+                    format!("perception did not answer within {:?}", self.perception_deadline),
+                ),
             })?;
             match reply {
                 Ok(p) => {
@@ -276,6 +367,7 @@ impl Supervisor {
             attempts: 0,
             successes: 0,
             collisions: 0,
+            objects_lost: 0,
             stop_fault: None,
         };
         self.protective_stops_this_episode = 0;
@@ -292,6 +384,12 @@ impl Supervisor {
         let mut unchanged = 0;
         let mut stop = false;
         while rec.attempts < self.max_attempts {
+            if self.interrupted() {
+                tracing::warn!("interrupted: no new attempt; the arm is home");
+                rec.end = EpisodeEnd::Interrupted;
+                stop = true;
+                break;
+            }
             let attempt = rec.attempts + 1;
             let (record, fatal) = self.run_attempt(episode, attempt);
             rec.attempts = attempt;
@@ -302,6 +400,7 @@ impl Supervisor {
             let cleared = record.truth.as_ref().is_some_and(|t| t.objects_remaining == 0);
             rec.successes += success as u32;
             rec.collisions += collision as u32;
+            rec.objects_lost += record.truth.as_ref().map_or(0, |t| t.objects_lost as u32);
             unchanged = if changed { 0 } else { unchanged + 1 };
             let fault = record.fault;
             if fatal.is_some() && record.command.is_none() {
@@ -355,7 +454,7 @@ impl Supervisor {
             action: None,
             selection: None,
             command: None,
-            joints: None,
+            plan: None,
             refused_candidates: 0,
             stage_ms: None,
             report: None,
@@ -363,6 +462,8 @@ impl Supervisor {
             truth: None,
             fault: None,
             fault_message: None,
+            fault_device: None,
+            fault_phase: None,
             wall_s: 0.0,
             picture: None,
         };
@@ -398,12 +499,7 @@ impl Supervisor {
         });
         rec.refused_candidates = planned.refused_candidates;
         rec.stage_ms = Some(planned.stage_ms);
-        rec.joints = Some(planned.plan.joints);
-        let t = planned.plan.target;
-        let command = GraspCommand { x: t.x, y: t.y, z: t.z, yaw: planned.plan.yaw_rad };
-        rec.command = Some(command);
-
-        self.execute(rec, command, start)
+        self.execute(rec, planned.plan, start)
     }
 
     /// A grasp from the scripted policy (no perception).
@@ -422,23 +518,38 @@ impl Supervisor {
                 return (rec, Some(CellFault::NoAction));
             }
         };
-        let Some(command) = oracle else {
+        let Some(pose) = oracle else {
             rec.set_fault(CellFault::NoAction, "scripted policy: nothing left to grasp".into());
             return (rec, None);
         };
         rec.selection = Some("oracle");
-        rec.command = Some(command);
-        self.execute(rec, command, start)
+        let Some(planner) = self.planner.as_ref() else {
+            rec.set_fault(CellFault::Unplannable, "no planner for the scripted policy's poses".into());
+            return (rec, Some(CellFault::Unplannable));
+        };
+        match plan_pose(&planner.calibration, &pose, &self.joints, &planner.primitive) {
+            Ok(plan) => self.execute(rec, plan, start),
+            Err(e) => {
+                tracing::warn!("fault unplannable: scripted grasp refused by the planner: {e}");
+                rec.command = Some(pose);
+                rec.set_fault(CellFault::Unplannable, e.to_string());
+                rec.wall_s = start.elapsed().as_secs_f64();
+                (rec, None)
+            }
+        }
     }
 
-    /// Execute `command` on the motion side and verify the outcome.
+    /// Execute `plan` on the motion side and verify the outcome.
     fn execute(
         &mut self,
         mut rec: AttemptRecord,
-        command: GraspCommand,
+        plan: GraspPlan,
         start: Instant,
     ) -> (AttemptRecord, Option<CellFault>) {
         let attempt = rec.attempt;
+        let command = plan.grasp;
+        rec.command = Some(command);
+        rec.plan = Some(plan);
         if let Some(truth) = self.truth.as_mut()
             && let Err(e) = truth.begin_attempt(&command)
         {
@@ -447,7 +558,7 @@ impl Supervisor {
             rec.set_fault(CellFault::DeviceLink, msg);
             return (rec, Some(CellFault::DeviceLink));
         }
-        if self.motion_tx.send(MotionJob::Grasp { attempt, command }).is_err() {
+        if self.motion_tx.send(MotionJob::Grasp { attempt, plan: Box::new(plan) }).is_err() {
             rec.set_fault(CellFault::DeviceLink, "motion thread is gone".into());
             return (rec, Some(CellFault::DeviceLink));
         }
@@ -472,11 +583,18 @@ impl Supervisor {
                 rec.device_success = report.device_success();
                 rec.report = Some(report.clone());
                 if let Some(fault) = &report.fault {
-                    let kind = if fault.protective_stop { CellFault::ProtectiveStop } else { CellFault::GripperFault };
-                    rec.set_fault(kind, format!("{} during {}", fault.message, fault.phase));
+                    rec.set_device_fault(
+                        CellFault::of_grasp_fault(fault),
+                        Some(fault.device),
+                        Some(fault.phase),
+                        format!("{} during {}", fault.message, fault.phase),
+                    );
                 }
             }
-            Err(e) => rec.set_fault(CellFault::DeviceLink, e.clone()),
+            Err(e) => {
+                let (fault, device) = CellFault::of_motion_error(e);
+                rec.set_device_fault(fault, device, None, e.to_string());
+            }
         }
         if let Some(truth) = self.truth.as_mut() {
             match truth.end_attempt() {
@@ -497,15 +615,16 @@ impl Supervisor {
                     fatal = Some(f);
                 }
             }
-        } else if rec.fault == Some(CellFault::GripperFault) || done.gripper.is_some_and(|g| g.fault.is_fault()) {
-            tracing::warn!("fault gripper_fault: retreating home and re-activating the gripper");
+        } else if rec.fault.is_some_and(CellFault::retreats) || done.gripper.is_some_and(|g| g.fault.is_fault()) {
+            let name = rec.fault.map_or("gripper_fault", CellFault::name);
+            tracing::warn!("fault {name}: retreating home and re-activating the gripper");
             if let Err((f, msg)) = self.home(false) {
                 tracing::error!("recovery failed ({msg}); stopping");
                 fatal = Some(f);
             }
-        } else if rec.fault == Some(CellFault::DeviceLink) {
-            tracing::error!("fault device_link: {}; stopping", rec.fault_message.as_deref().unwrap_or(""));
-            fatal = Some(CellFault::DeviceLink);
+        } else if let Some(f @ (CellFault::DeviceLink | CellFault::Halted)) = rec.fault {
+            tracing::error!("fault {}: {}; stopping", f.name(), rec.fault_message.as_deref().unwrap_or(""));
+            fatal = Some(f);
         }
         rec.wall_s = start.elapsed().as_secs_f64();
         (rec, fatal)
@@ -543,7 +662,7 @@ mod tests {
                 }
                 let _ = done_tx.send(MotionDone {
                     attempt: 0,
-                    result: Err("test motion side".into()),
+                    result: Err(MotionError::GripperFault(hpsg_hal::devices::GripperFault::Internal)),
                     protective_stop: None,
                     gripper: None,
                     out_of_view_ns: 0,
@@ -569,6 +688,8 @@ mod tests {
             on_attempt: Box::new(|_| {}),
             oracle: false,
             picture_dir: None,
+            planner: None,
+            interrupt: Default::default(),
         };
         (sup, grasps)
     }
@@ -596,6 +717,49 @@ mod tests {
         assert_eq!(rec.attempts, 0);
         assert!(attempts.is_empty());
         assert_eq!(grasps.load(Ordering::Relaxed), 0);
+    }
+
+    #[test]
+    fn an_interrupt_starts_no_attempt() {
+        let (mut sup, grasps) = supervisor(|| PerceptionFault::NoAction);
+        sup.interrupt.store(true, Ordering::Relaxed);
+        let (rec, attempts, stop) = sup.run_episode(0, 0);
+        assert!(stop);
+        assert_eq!((rec.end, rec.attempts), (EpisodeEnd::Interrupted, 0));
+        assert!(attempts.is_empty());
+        assert_eq!(grasps.load(Ordering::Relaxed), 0);
+    }
+
+    #[test]
+    fn cell_fault_names_are_their_json_names() {
+        use strum::IntoEnumIterator;
+        for f in CellFault::iter() {
+            assert_eq!(serde_json::to_value(f).unwrap(), f.name());
+        }
+        assert_eq!(CellFault::EnvelopeRefusal.name(), "envelope_refusal");
+        assert_eq!(EpisodeEnd::Interrupted.name(), "interrupted");
+    }
+
+    #[test]
+    fn device_faults_keep_their_kind() {
+        use hpsg_hal::devices::{ArmError, GripperError, GripperFault};
+        let f = |device, kind| GraspFault { device, phase: GraspPhase::Descend, kind, message: String::new() };
+        assert_eq!(
+            CellFault::of_grasp_fault(&f(Device::Arm, DeviceFaultKind::EnvelopeRefusal)),
+            CellFault::EnvelopeRefusal
+        );
+        assert_eq!(
+            CellFault::of_grasp_fault(&f(Device::Arm, DeviceFaultKind::ProtectiveStop)),
+            CellFault::ProtectiveStop
+        );
+        assert_eq!(CellFault::of_grasp_fault(&f(Device::Gripper, DeviceFaultKind::Timeout)), CellFault::DeviceTimeout);
+        let refused = MotionError::Refused(PrimitiveError::Arm(ArmError::SafetyRefused { reason: "x".into() }));
+        assert_eq!(CellFault::of_motion_error(&refused), (CellFault::EnvelopeRefusal, Some(Device::Arm)));
+        let gripper =
+            MotionError::Gripper { step: "activating", source: GripperError::Fault(GripperFault::Overcurrent) };
+        assert_eq!(CellFault::of_motion_error(&gripper), (CellFault::GripperFault, Some(Device::Gripper)));
+        let link = MotionError::Arm { step: "moving home", source: ArmError::Communication("gone".into()) };
+        assert_eq!(CellFault::of_motion_error(&link).0, CellFault::DeviceLink);
     }
 
     #[test]

@@ -102,6 +102,22 @@ impl StageBudgets {
     }
 
     /// (stage name, budget ms) in pipeline order.
+    /// The budget of `stage` (ms); `None` for stages without one (the wait for a frame and
+    /// the end-to-end time).
+    pub fn of(&self, stage: crate::telemetry::Stage) -> Option<f64> {
+        use crate::telemetry::Stage;
+        match stage {
+            Stage::Validate => Some(self.validate),
+            Stage::Heightmap => Some(self.heightmap),
+            Stage::Preprocess => Some(self.preprocess),
+            Stage::Infer => Some(self.infer),
+            Stage::Postprocess => Some(self.postprocess),
+            Stage::Select => Some(self.select),
+            Stage::Pose => Some(self.pose),
+            Stage::Wait | Stage::FrameToGrasp => None,
+        }
+    }
+
     pub fn named(&self) -> [(&'static str, f64); 7] {
         [
             ("validate", self.validate),

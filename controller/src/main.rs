@@ -18,7 +18,6 @@ mod motion;
 mod perception;
 mod report;
 mod run;
-mod sim_serve;
 mod telemetry;
 
 use clap::Parser;

@@ -12,11 +12,12 @@
 //! frame costs 2 small allocations inside iceoryx2's WaitSet.
 
 use crate::config::StageBudgets;
-use crate::telemetry::{StageHistograms, stage_index};
+use crate::telemetry::{Stage, StageHistograms};
 use hpsg_calib::config::Calibration;
 use hpsg_calib::grasp::{GraspAction, GraspError, GraspPlan, plan_action};
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_calib::projection::HeightmapProjector;
+use hpsg_hal::devices::GraspPrimitiveConfig;
 use hpsg_hal::frame::{FrameLimits, FrameStats, FrameValidator, monotonic_now_ns};
 use hpsg_hal::kinematics::Joints;
 use hpsg_hal::transport::{FrameSubscriber, SubscriberOptions, WaitOutcome};
@@ -45,7 +46,7 @@ pub struct PlannedGrasp {
     pub plan: GraspPlan,
     /// Candidates refused before this one (unreachable / outside the envelope).
     pub refused_candidates: u32,
-    /// Stage times of this cycle (ms), in [`crate::telemetry::STAGES`] order.
+    /// Stage times of this cycle (ms), in [`Stage::ALL`] order.
     pub stage_ms: [f64; 9],
 }
 
@@ -84,6 +85,7 @@ pub struct Perception {
     pipeline: Pipeline,
     explorer: Explorer,
     calibration: Calibration,
+    primitive: GraspPrimitiveConfig,
     budgets: StageBudgets,
     frame_timeout: Duration,
     candidates: Vec<Action>,
@@ -103,6 +105,7 @@ impl Perception {
         service: &str,
         limits: FrameLimits,
         calibration: Calibration,
+        primitive: GraspPrimitiveConfig,
         mut pipeline: Pipeline,
         budgets: StageBudgets,
         frame_timeout: Duration,
@@ -131,6 +134,7 @@ impl Perception {
             pipeline,
             explorer: Explorer::new(seed, ExplorationRule::default()),
             calibration,
+            primitive,
             budgets,
             frame_timeout,
             candidates: Vec::with_capacity(MAX_CANDIDATES),
@@ -146,6 +150,7 @@ impl Perception {
         budgets: StageBudgets,
         seed: u64,
         calibration: Calibration,
+        primitive: GraspPrimitiveConfig,
         pipeline: Pipeline,
     ) -> anyhow::Result<Self> {
         let limits = FrameLimits {
@@ -155,7 +160,7 @@ impl Perception {
             ..FrameLimits::default()
         };
         let timeout = Duration::from_millis(cam.frame_timeout_ms);
-        Self::new(&cam.service, limits, calibration, pipeline, budgets, timeout, seed)
+        Self::new(&cam.service, limits, calibration, primitive, pipeline, budgets, timeout, seed)
     }
 
     pub fn frame_stats(&self) -> &FrameStats {
@@ -197,18 +202,22 @@ impl Perception {
     fn cycle(&mut self, req: &PerceptionRequest, wait: Duration) -> Result<Option<PlannedGrasp>, PerceptionFault> {
         let mut stage_ms = [0.0f64; 9];
         let mut over_budget = false;
-        let budgets = self.budgets.named();
-        let mut mark = |hist: &mut StageHistograms, name: &str, d: Duration| {
-            let i = stage_index(name).expect("known stage");
+        let budgets = self.budgets;
+        let mut mark = |hist: &mut StageHistograms, stage: Stage, d: Duration| {
             let ms = d.as_secs_f64() * 1e3;
-            stage_ms[i] = ms;
-            hist.record(i, d);
-            if let Some((_, budget)) = budgets.iter().find(|(n, _)| *n == name)
-                && ms > *budget
+            stage_ms[stage.index()] = ms;
+            hist.record(stage, d);
+            if let Some(budget) = budgets.of(stage)
+                && ms > budget
             {
-                hist.record_miss(i);
+                hist.record_miss(stage);
                 over_budget = true;
-                tracing::warn!(stage = name, ms, budget_ms = budget, "stage over budget: result will be discarded");
+                tracing::warn!(
+                    stage = stage.name(),
+                    ms,
+                    budget_ms = budget,
+                    "stage over budget: result will be discarded"
+                );
             }
         };
 
@@ -217,7 +226,7 @@ impl Perception {
             WaitOutcome::Frame(f) => f,
             WaitOutcome::Timeout | WaitOutcome::Interrupted => return Ok(None),
         };
-        mark(&mut self.histograms, "wait", t_wait.elapsed());
+        mark(&mut self.histograms, Stage::Wait, t_wait.elapsed());
         if frame.new_publisher {
             tracing::warn!("camera restarted (new publisher): frame sequence reset");
             self.validator.reset_sequence();
@@ -237,7 +246,7 @@ impl Perception {
             self.counters.frames_too_early += 1;
             return Ok(None);
         }
-        mark(&mut self.histograms, "validate", t.elapsed());
+        mark(&mut self.histograms, Stage::Validate, t.elapsed());
 
         let t = Instant::now();
         if let Err(e) = self.projector.project(&view, &mut self.heightmap) {
@@ -246,17 +255,17 @@ impl Perception {
             return Ok(None);
         }
         drop(frame); // release the shared-memory sample as soon as it has been read
-        mark(&mut self.histograms, "heightmap", t.elapsed());
+        mark(&mut self.histograms, Stage::Heightmap, t.elapsed());
 
         let times = self.pipeline.infer_timed(&self.heightmap).map_err(|e| PerceptionFault::Model(e.to_string()))?;
-        mark(&mut self.histograms, "preprocess", times.pre);
-        mark(&mut self.histograms, "infer", times.ort);
-        mark(&mut self.histograms, "postprocess", times.post);
+        mark(&mut self.histograms, Stage::Preprocess, times.pre);
+        mark(&mut self.histograms, Stage::Infer, times.ort);
+        mark(&mut self.histograms, Stage::Postprocess, times.post);
 
         let t = Instant::now();
         let q = self.pipeline.qmaps().view();
         let selection = self.explorer.select(q, req.epsilon).ok_or(PerceptionFault::NoAction)?;
-        mark(&mut self.histograms, "select", t.elapsed());
+        mark(&mut self.histograms, Stage::Select, t.elapsed());
 
         let t = Instant::now();
         // The selected action first; only if it cannot be executed, the next best distinct
@@ -264,7 +273,7 @@ impl Perception {
         // pixel does not cost an attempt.
         let plan_one = |action: &Action| {
             let ga = GraspAction { rotation: action.rotation, row: action.row, col: action.col };
-            plan_action(&self.calibration, &self.heightmap, ga, &req.joints)
+            plan_action(&self.calibration, &self.heightmap, ga, &req.joints, &self.primitive)
         };
         let mut planned = None;
         let mut last_error = None;
@@ -290,16 +299,18 @@ impl Perception {
                 }
             }
         }
-        mark(&mut self.histograms, "pose", t.elapsed());
+        mark(&mut self.histograms, Stage::Pose, t.elapsed());
         self.counters.cycles += 1;
         let Some((action, plan, refused_candidates)) = planned else {
-            return Err(PerceptionFault::Unplannable(last_error.expect("at least one candidate was tried")));
+            // The selected action was tried, so there is an error; the fallback keeps the
+            // hot path free of panics even if that ever changes.
+            let error = last_error.unwrap_or(GraspError::InvalidRotation(selection.action.rotation));
+            return Err(PerceptionFault::Unplannable(error));
         };
         let planned_ns = monotonic_now_ns();
         let e2e = Duration::from_nanos(planned_ns.saturating_sub(capture_ns));
-        let i = stage_index("frame_to_grasp").expect("known stage");
-        stage_ms[i] = e2e.as_secs_f64() * 1e3;
-        self.histograms.record(i, e2e);
+        stage_ms[Stage::FrameToGrasp.index()] = e2e.as_secs_f64() * 1e3;
+        self.histograms.record(Stage::FrameToGrasp, e2e);
         if over_budget {
             self.counters.stale_cycles += 1;
             return Ok(None);
@@ -320,11 +331,11 @@ impl Perception {
 mod tests {
     use super::*;
     use crate::alloc_count::allocations_in;
+    use hpsg_calib::synthetic::{Scene, SceneBox, render};
     use hpsg_hal::frame::RgbdFrame;
     use hpsg_hal::transport::{FramePublisher, PublisherOptions};
     use hpsg_models::contract::ModelKind;
     use hpsg_models::runtime::RuntimeConfig;
-    use hpsg_sim::env::{EnvConfig, SimEnv};
     use std::path::Path;
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
@@ -335,19 +346,32 @@ mod tests {
 
     /// DESIGN §3: a steady-state cycle on a waiting frame (receive → validate → heightmap →
     /// pre → infer → post → select → pose) makes no heap allocation. A camera thread
-    /// republishes one rendered twin frame every 2 ms with fresh sequence numbers and
-    /// capture times over real iceoryx2; the perception side runs on this thread, counted.
+    /// republishes one rendered frame (blocks on the table, through the sim cell's camera
+    /// model) every 2 ms with fresh sequence numbers and capture times over real iceoryx2;
+    /// the perception side runs on this thread, counted.
     ///
     /// Known exception, measured and not hidden: when no frame is waiting, the blocking
     /// wait (iceoryx2 WaitSet attach + wait in `FrameSubscriber::wait_for_frame`) makes
     /// 2 heap allocations per wait (a 100 ms camera period gives exactly 20 in 10 cycles).
     #[test]
     fn steady_state_perception_cycles_on_a_waiting_frame_do_not_allocate() {
-        let mut env = SimEnv::new(EnvConfig::default()).unwrap();
-        env.reset(2).unwrap();
+        let calibration = Calibration::from_file(repo("calib/cells/sim.toml")).unwrap();
+        let block =
+            |x: f64, y: f64, color| SceneBox { min: [x - 0.02, y - 0.02, 0.0], max: [x + 0.02, y + 0.02, 0.04], color };
+        let scene = Scene {
+            table_z: 0.0,
+            table_color: [60, 60, 60],
+            boxes: vec![
+                block(0.45, 0.0, [200, 40, 40]),
+                block(0.55, 0.1, [40, 200, 40]),
+                block(0.38, -0.12, [40, 40, 200]),
+            ],
+        };
+        let synthetic = render(calibration.camera(), &scene, 0.0001);
         let mut rendered = RgbdFrame::new_boxed();
-        env.observe(&mut rendered).unwrap();
-        drop(env);
+        rendered.header = synthetic.header;
+        rendered.color_used_mut().copy_from_slice(&synthetic.color);
+        rendered.depth_used_mut().copy_from_slice(&synthetic.depth);
 
         let service = format!("hpsg/test/alloc/{}", std::process::id());
         let stop = Arc::new(AtomicBool::new(false));
@@ -370,7 +394,7 @@ mod tests {
             })
         };
 
-        let calibration = Calibration::from_file(repo("calib/cells/sim.toml")).unwrap();
+        let cell = crate::config::CellConfig::load(&repo("cells/sim.toml")).unwrap();
         let pipeline =
             Pipeline::load(&repo("models/shipped/reference-fcn.onnx"), ModelKind::Policy, &RuntimeConfig::default())
                 .unwrap();
@@ -383,13 +407,14 @@ mod tests {
             &service,
             FrameLimits { max_age_ms: 60_000.0, ..FrameLimits::default() },
             calibration,
+            cell.file.motion,
             pipeline,
             budgets,
             Duration::from_secs(30),
             7,
         )
         .unwrap();
-        let req = PerceptionRequest { not_before_ns: 0, joints: hpsg_sim::HOME_JOINTS, epsilon: 0.0 };
+        let req = PerceptionRequest { not_before_ns: 0, joints: cell.file.motion.home, epsilon: 0.0 };
         // Warm-up: first-use growth of buffers, ORT's arena, iceoryx2's lazy set-up.
         for _ in 0..3 {
             perception.perceive(&req).unwrap();

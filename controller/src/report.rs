@@ -17,9 +17,12 @@
 //!
 //!   "No motion" means the record has no `command`: no grasp was sent to the arm.
 //! * **Grasp success rate** = successful grasps / attempts.
-//! * **Completion rate** = episodes in which every object was removed / episodes
-//!   (episode end `cleared`, or the ground truth after its last attempt says no object is
-//!   left).
+//! * **Completion rate** (the paper's) = episodes in which **every object was grasped
+//!   successfully** / episodes: successful grasps >= objects at the start. An object pushed
+//!   out of the workspace is not a completion.
+//! * **Cleared rate** (reported beside it; the looser figure earlier reports called
+//!   completion) = episodes whose workspace ended empty, however the objects left it
+//!   (episode end `cleared`, or the ground truth after its last attempt says none is left).
 //! * **Collision rate** = attempts with a collision during the descent / attempts.
 //!
 //! All three come from the **ground truth** ([`AttemptRecord::truth`], the MuJoCo twin):
@@ -36,7 +39,7 @@
 //! with a zero denominator is `None` (`null`), never NaN.
 
 use crate::cell::{AttemptRecord, CellFault, EpisodeEnd, EpisodeRecord};
-use crate::telemetry::{StageSummary, stage_index};
+use crate::telemetry::{Stage, StageSummary};
 use anyhow::Context as _;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -65,10 +68,14 @@ pub struct RunSummary {
     pub successes: Option<usize>,
     /// Attempts with a collision during the descent (ground truth).
     pub collisions: Option<usize>,
-    /// Episodes that cleared every object (ground truth).
+    /// Episodes in which every object was grasped successfully (ground truth; the paper's
+    /// completion).
     pub completed_episodes: Option<usize>,
+    /// Episodes whose workspace ended empty, pushed-out objects included (ground truth).
+    pub cleared_episodes: Option<usize>,
     pub grasp_success_rate: Option<f64>,
     pub completion_rate: Option<f64>,
+    pub cleared_rate: Option<f64>,
     pub collision_rate: Option<f64>,
     /// Mean over episodes (with at least one attempt) of each episode's success ratio.
     pub grasp_success_rate_episode_mean: Option<f64>,
@@ -80,6 +87,14 @@ pub struct RunSummary {
     /// Attempts where the device verdict differs from the ground truth (`None` without it).
     pub device_truth_disagreements: Option<usize>,
     pub mean_attempts_per_episode: Option<f64>,
+    /// Attempts executed with a fallback candidate because the selected action could not
+    /// be planned (the controller tries up to 3 more; training counts such an action as a
+    /// failed attempt instead).
+    pub fallback_attempts: usize,
+    /// Candidates refused by the planner over the run.
+    pub refused_candidates: usize,
+    /// Closes that timed out on the gripper (fingers stalled without an object flag).
+    pub gripper_close_timeouts: usize,
     /// Faults recorded on attempts, by kind (snake_case).
     pub faults: BTreeMap<&'static str, usize>,
     /// Faults that stopped an episode (and the run), by kind.
@@ -183,10 +198,17 @@ pub fn summarize(episodes: &[EpisodeRecord], attempts: &[AttemptRecord]) -> RunS
 
     let n = counted.len();
     let device_successes = counted.iter().filter(|a| a.device_success).count();
-    let (successes, collisions, completed, disagreements) = if ground_truth {
+    let (successes, collisions, completed, cleared, disagreements) = if ground_truth {
         let successes = outcomes.iter().flatten().filter(|(s, _)| *s).count();
         let collisions = outcomes.iter().flatten().filter(|(_, c)| *c).count();
         let completed = episodes
+            .iter()
+            .filter(|e| {
+                let grasped = per_episode.get(&e.episode).map_or(0, |t| t.successes);
+                e.objects_at_start.is_some_and(|n| n > 0 && grasped >= n)
+            })
+            .count();
+        let cleared = episodes
             .iter()
             .filter(|e| {
                 e.end == EpisodeEnd::Cleared
@@ -195,9 +217,9 @@ pub fn summarize(episodes: &[EpisodeRecord], attempts: &[AttemptRecord]) -> RunS
             .count();
         let disagreements =
             counted.iter().zip(&outcomes).filter(|(a, o)| o.is_some_and(|(s, _)| s != a.device_success));
-        (Some(successes), Some(collisions), Some(completed), Some(disagreements.count()))
+        (Some(successes), Some(collisions), Some(completed), Some(cleared), Some(disagreements.count()))
     } else {
-        (None, None, None, None)
+        (None, None, None, None, None)
     };
     // Per-episode ratios, over the listed episodes that have attempts.
     let episode_ratios = |pick: fn(&EpisodeTally) -> usize| -> Option<f64> {
@@ -219,8 +241,10 @@ pub fn summarize(episodes: &[EpisodeRecord], attempts: &[AttemptRecord]) -> RunS
         successes,
         collisions,
         completed_episodes: completed,
+        cleared_episodes: cleared,
         grasp_success_rate: successes.and_then(|s| ratio(s, n)),
         completion_rate: completed.and_then(|c| ratio(c, episodes.len())),
+        cleared_rate: cleared.and_then(|c| ratio(c, episodes.len())),
         collision_rate: collisions.and_then(|c| ratio(c, n)),
         grasp_success_rate_episode_mean: success_mean,
         collision_rate_episode_mean: collision_mean,
@@ -228,6 +252,16 @@ pub fn summarize(episodes: &[EpisodeRecord], attempts: &[AttemptRecord]) -> RunS
         device_success_rate: ratio(device_successes, n),
         device_truth_disagreements: disagreements,
         mean_attempts_per_episode: ratio(n, episodes.len()),
+        fallback_attempts: counted.iter().filter(|a| a.refused_candidates > 0 && a.command.is_some()).count(),
+        refused_candidates: counted.iter().map(|a| a.refused_candidates as usize).sum(),
+        gripper_close_timeouts: counted
+            .iter()
+            .filter(|a| {
+                a.fault == Some(CellFault::DeviceTimeout)
+                    && a.fault_device == Some(hpsg_hal::devices::Device::Gripper)
+                    && a.fault_phase == Some(hpsg_hal::devices::GraspPhase::Close)
+            })
+            .count(),
         faults,
         stop_faults,
         episode_ends,
@@ -257,7 +291,8 @@ fn counts_text(counts: &BTreeMap<&'static str, usize>) -> String {
 
 /// One human line for the terminal, e.g.
 /// `5 episodes, 42 attempts (8.4/episode): grasp success 88.10 % (37/42), completion
-/// 100.00 % (5/5), collision 4.76 % (2/42) [ground truth]; device view 85.71 % (36/42)`.
+/// 100.00 % (5/5), collision 4.76 % (2/42) [ground truth; cleared 100.00 % (5/5)]; device
+/// view 85.71 % (36/42)`.
 pub fn summary_line(s: &RunSummary) -> String {
     let per_episode = match s.mean_attempts_per_episode {
         Some(m) if m.is_finite() => format!(" ({m:.1}/episode)"),
@@ -267,10 +302,11 @@ pub fn summary_line(s: &RunSummary) -> String {
     let device = pct_of(s.device_success_rate, Some(s.device_successes), s.attempts);
     if s.ground_truth {
         line += &format!(
-            "grasp success {}, completion {}, collision {} [ground truth]; device view {device}",
+            "grasp success {}, completion {}, collision {} [ground truth; cleared {}]; device view {device}",
             pct_of(s.grasp_success_rate, s.successes, s.attempts),
             pct_of(s.completion_rate, s.completed_episodes, s.episodes),
             pct_of(s.collision_rate, s.collisions, s.attempts),
+            pct_of(s.cleared_rate, s.cleared_episodes, s.episodes),
         );
         if let Some(d) = s.device_truth_disagreements.filter(|d| *d > 0) {
             line += &format!(" ({d} disagree with the truth)");
@@ -541,7 +577,18 @@ fn metrics_section(h: &mut String, s: &RunSummary) -> fmt::Result {
         row(h, "collision rate, mean of episodes", &pct(s.collision_rate_episode_mean))?;
         let d = s.device_truth_disagreements.map_or("n/a".to_string(), |d| d.to_string());
         row(h, "device verdict ≠ ground truth", &d)?;
+        row(
+            h,
+            "cleared rate (workspace empty, pushed-out objects included)",
+            &pct_of(s.cleared_rate, s.cleared_episodes, s.episodes),
+        )?;
     }
+    row(h, "gripper closes that timed out", &s.gripper_close_timeouts.to_string())?;
+    row(
+        h,
+        "attempts run with a fallback candidate (selected action unplannable)",
+        &format!("{} ({} candidates refused)", s.fallback_attempts, s.refused_candidates),
+    )?;
     let or_none = |m: &BTreeMap<&'static str, usize>| if m.is_empty() { "none".to_string() } else { counts_text(m) };
     row(h, "episode ends", &or_none(&s.episode_ends))?;
     row(h, "faults on attempts", &or_none(&s.faults))?;
@@ -549,8 +596,9 @@ fn metrics_section(h: &mut String, s: &RunSummary) -> fmt::Result {
     writeln!(h, "</tbody>\n</table>")?;
     writeln!(
         h,
-        "<p class=\"note\">Grasp success rate = successful grasps / attempts; completion rate = episodes that \
-         cleared every object / episodes; collision rate = attempts with a collision during the descent / \
+        "<p class=\"note\">Grasp success rate = successful grasps / attempts; completion rate = episodes in which \
+         every object was grasped successfully / episodes (the paper's definition; the cleared rate also counts \
+         objects pushed out of the workspace); collision rate = attempts with a collision during the descent / \
          attempts (pooled over the run). Every record except <code>no_action</code> is an attempt; \
          <code>unplannable</code> ones are failed attempts with no motion. The three metrics come from the \
          simulator's ground truth and are n/a without it; the device view uses the gripper's object flag.</p>\n\
@@ -808,9 +856,7 @@ fn stage_bar_chart(h: &mut String, stages: &[StageSummary]) -> fmt::Result {
 /// Line plot of each attempt's `frame_to_grasp` time over the run (attempts that were
 /// perceived and planned), with the run's p50 and p99 as dashed lines.
 fn frame_to_grasp_plot(h: &mut String, attempts: &[AttemptRecord], stages: &[StageSummary]) -> fmt::Result {
-    let Some(idx) = stage_index("frame_to_grasp") else {
-        return Ok(());
-    };
+    let idx = Stage::FrameToGrasp.index();
     let points: Vec<(&AttemptRecord, f64)> = attempts
         .iter()
         .filter(|a| is_attempt(a))
@@ -925,6 +971,7 @@ fn episodes_section(h: &mut String, episodes: &[EpisodeRecord]) -> fmt::Result {
         let end_class = match e.end {
             EpisodeEnd::Cleared => " ok",
             EpisodeEnd::Stopped => " bad",
+            EpisodeEnd::Interrupted => " bad",
             _ => "",
         };
         let objects = e.objects_at_start.map_or("–".to_string(), |n| n.to_string());
@@ -1046,7 +1093,7 @@ fn attempts_section(h: &mut String, attempts: &[AttemptRecord], picture_exists: 
 mod tests {
     use super::*;
     use crate::cell::AttemptTruth;
-    use crate::telemetry::STAGES;
+    use crate::telemetry::Stage;
     use hpsg_hal::devices::GraspCommand;
 
     fn attempt(episode: u32, attempt: u32) -> AttemptRecord {
@@ -1057,7 +1104,7 @@ mod tests {
             action: Some([2.0, 100.0, 120.0, 0.8]),
             selection: Some("greedy"),
             command: Some(GraspCommand { x: 0.5, y: -0.1, z: 0.02, yaw: std::f64::consts::FRAC_PI_4 }),
-            joints: None,
+            plan: None,
             refused_candidates: 0,
             stage_ms: Some([1.0, 0.1, 2.0, 1.5, 9.0, 2.5, 0.3, 0.05, 17.0 + f64::from(attempt)]),
             report: None,
@@ -1065,13 +1112,15 @@ mod tests {
             truth: None,
             fault: None,
             fault_message: None,
+            fault_device: None,
+            fault_phase: None,
             wall_s: 4.2,
             picture: None,
         }
     }
 
     fn truth(success: bool, collision: bool, remaining: usize) -> Option<AttemptTruth> {
-        Some(AttemptTruth { success, collision, scene_changed: success, objects_remaining: remaining })
+        Some(AttemptTruth { success, collision, scene_changed: success, objects_remaining: remaining, objects_lost: 0 })
     }
 
     fn unplannable(episode: u32, attempt: u32) -> AttemptRecord {
@@ -1095,6 +1144,7 @@ mod tests {
             attempts,
             successes: 0,
             collisions: 0,
+            objects_lost: 0,
             stop_fault: None,
         }
     }
@@ -1142,6 +1192,33 @@ mod tests {
         assert_eq!(s.faults, BTreeMap::from([("unplannable", 1)]), "no_action is not an attempt");
         assert_eq!(s.episode_ends, BTreeMap::from([("attempt_limit", 1), ("cleared", 1)]));
         assert!(s.stop_faults.is_empty());
+    }
+
+    #[test]
+    fn a_pushed_out_object_clears_the_table_but_is_no_completion() {
+        let (episodes, mut attempts) = sim_run();
+        // Episode 1's second attempt pushed the other object off the table and the third
+        // grasped nothing: the workspace is empty after 1 successful grasp of 2 objects.
+        attempts[1].truth = truth(false, true, 0);
+        attempts[2].truth = truth(false, false, 0);
+        attempts[2].device_success = false;
+        let s = summarize(&episodes, &attempts);
+        assert_eq!(s.cleared_episodes, Some(1), "{s:?}");
+        assert_eq!(s.completed_episodes, Some(0), "{s:?}");
+        assert!(close(s.cleared_rate, 0.5) && close(s.completion_rate, 0.0), "{s:?}");
+        assert!(summary_line(&s).contains("completion 0.00 % (0/2)"), "{}", summary_line(&s));
+    }
+
+    #[test]
+    fn fallbacks_and_close_timeouts_are_counted() {
+        let (episodes, mut attempts) = sim_run();
+        attempts[0].refused_candidates = 2;
+        attempts[3].refused_candidates = 4; // unplannable: no motion, not a fallback
+        attempts[4].fault = Some(CellFault::DeviceTimeout);
+        attempts[4].fault_device = Some(hpsg_hal::devices::Device::Gripper);
+        attempts[4].fault_phase = Some(hpsg_hal::devices::GraspPhase::Close);
+        let s = summarize(&episodes, &attempts);
+        assert_eq!((s.fallback_attempts, s.refused_candidates, s.gripper_close_timeouts), (1, 6, 1));
     }
 
     #[test]
@@ -1218,7 +1295,7 @@ mod tests {
         assert_eq!(
             line,
             "2 episodes, 5 attempts (2.5/episode): grasp success 40.00 % (2/5), completion 50.00 % (1/2), \
-             collision 20.00 % (1/5) [ground truth]; device view 60.00 % (3/5) (1 disagree with the truth); \
+             collision 20.00 % (1/5) [ground truth; cleared 50.00 % (1/2)]; device view 60.00 % (3/5) (1 disagree with the truth); \
              faults: unplannable 1"
         );
     }
@@ -1277,17 +1354,18 @@ mod tests {
     }
 
     fn stages() -> Vec<StageSummary> {
-        STAGES
+        Stage::ALL
             .iter()
             .enumerate()
+            .map(|(i, stage)| (i, stage.name()))
             .map(|(i, name)| StageSummary {
                 stage: name,
-                count: if *name == "wait" { 0 } else { 100 },
+                count: if name == "wait" { 0 } else { 100 },
                 p50_ms: 0.01 * (i + 1) as f64 * 10f64.powi(i as i32 % 4),
                 p99_ms: 0.02 * (i + 1) as f64 * 10f64.powi(i as i32 % 4),
-                max_ms: if *name == "pose" { f64::NAN } else { 0.05 * (i + 1) as f64 * 10f64.powi(i as i32 % 4) },
+                max_ms: if name == "pose" { f64::NAN } else { 0.05 * (i + 1) as f64 * 10f64.powi(i as i32 % 4) },
                 mean_ms: 0.012,
-                budget_misses: u64::from(*name == "infer"),
+                budget_misses: u64::from(name == "infer"),
             })
             .collect()
     }
@@ -1330,7 +1408,7 @@ mod tests {
         assert_eq!(s["faults"]["unplannable"], 1);
         assert_eq!(v["attempts"].as_array().unwrap().len(), attempts.len());
         assert_eq!(v["episodes"].as_array().unwrap().len(), 2);
-        assert_eq!(v["stages"].as_array().unwrap().len(), STAGES.len());
+        assert_eq!(v["stages"].as_array().unwrap().len(), Stage::ALL.len());
         assert_eq!(v["stages"][7]["max_ms"], serde_json::Value::Null, "NaN is written as null");
         assert_eq!(v["frames"]["rejected"]["stale"], 2);
         assert_eq!(v["safety"]["envelope_refusals"], 0);
@@ -1386,7 +1464,7 @@ mod tests {
         }
         assert_eq!(count(&html, "<svg "), 2, "stage bars and frame-to-grasp plot");
         assert!(html.contains("log scale"), "stage values span decades");
-        for name in STAGES {
+        for name in Stage::ALL.map(Stage::name) {
             assert!(html.contains(&format!(">{name}</text>")), "{name} labels the bar chart");
         }
         assert!(html.contains("<polyline"));

@@ -8,17 +8,18 @@
 //! The same code runs the real cell and the MuJoCo twin; only the device address differs
 //! (and the twin can also report ground truth, used for the paper's metrics).
 
-use crate::cell::{AttemptRecord, AttemptTruth, EpisodeRecord, Supervisor, TruthSource};
+use crate::cell::{AttemptRecord, AttemptTruth, EpisodeRecord, PosePlanner, Supervisor, TruthSource};
 use crate::config::CellConfig;
-use crate::motion::{CommandRecord, GuardedArm, MotionDone, MotionJob, motion_thread};
+use crate::motion::{MotionDone, MotionJob, motion_thread};
 use crate::perception::{Perception, PerceptionFault, PerceptionRequest, PlannedGrasp};
-use crate::telemetry::{STAGES, StageSummary};
+use crate::telemetry::{Stage, StageSummary};
 use anyhow::{Context, bail};
 use crossbeam_channel::bounded;
 use hpsg_calib::config::Calibration;
+use hpsg_calib::guard::{CommandRecord, GuardedArm, MotionGuard};
 use hpsg_hal::devices::GraspCommand;
 use hpsg_hal::frame::FrameStats;
-use hpsg_hal::link::{LinkOptions, RemoteDevices, RemotePhaseObserver, SharedLink};
+use hpsg_hal::link::{LinkOptions, RemoteDevices, RemoteTwin};
 use hpsg_models::Pipeline;
 use hpsg_models::contract::ModelKind;
 use hpsg_models::runtime::RuntimeConfig;
@@ -55,37 +56,29 @@ pub struct RunOutcome {
     pub commands: Vec<CommandRecord>,
     pub envelope_refusals: u64,
     pub stopped_by_fault: bool,
+    /// SIGINT / SIGTERM ended the run (after the attempt in progress).
+    pub interrupted: bool,
     pub wall_s: f64,
 }
 
-/// Ground truth over the device link's `sim_*` extension requests.
-struct LinkTruth(SharedLink);
-
-impl LinkTruth {
-    fn call(&self, name: &str, args: serde_json::Value) -> anyhow::Result<serde_json::Value> {
-        let mut link = self.0.lock().unwrap_or_else(|p| p.into_inner());
-        Ok(link.call_extension(name, args)?)
-    }
-}
+/// Ground truth over the device link's typed twin requests.
+struct LinkTruth(RemoteTwin);
 
 impl TruthSource for LinkTruth {
     fn reset(&mut self, seed: u64) -> anyhow::Result<usize> {
-        let v = self.call("sim_reset", serde_json::json!({ "seed": seed }))?;
-        v["objects"].as_u64().map(|n| n as usize).context("sim_reset answer without 'objects'")
+        Ok(self.0.reset(seed)?)
     }
     fn begin_attempt(&mut self, command: &GraspCommand) -> anyhow::Result<()> {
-        self.call("sim_begin_attempt", serde_json::to_value(command)?).map(|_| ())
+        Ok(self.0.begin_attempt(command)?)
     }
     fn end_attempt(&mut self) -> anyhow::Result<AttemptTruth> {
-        let v = self.call("sim_end_attempt", serde_json::Value::Null)?;
-        serde_json::from_value(v).context("sim_end_attempt answer")
+        Ok(self.0.end_attempt()?)
     }
     fn oracle_grasp(&mut self) -> anyhow::Result<Option<GraspCommand>> {
-        let v = self.call("sim_oracle_grasp", serde_json::Value::Null)?;
-        serde_json::from_value(v).context("sim_oracle_grasp answer")
+        Ok(self.0.oracle_grasp()?)
     }
     fn save_picture(&mut self, path: &std::path::Path) -> anyhow::Result<()> {
-        self.call("sim_front_png", serde_json::json!({ "path": path })).map(|_| ())
+        Ok(self.0.save_front_png(path)?)
     }
 }
 
@@ -118,17 +111,17 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
     let devices = RemoteDevices::connect(&opts.device_addr, LinkOptions::default())
         .with_context(|| format!("connecting to the devices at {}", opts.device_addr))?;
     tracing::info!(device = devices.device(), addr = %opts.device_addr, "device link up");
-    let (arm, gripper, link) = devices.split();
-    let envelope = *calibration.envelope();
-    let guarded = GuardedArm::new(arm, envelope, *calibration.robot());
+    let (arm, gripper, twin) = devices.split();
+    let guarded = GuardedArm::new(arm, MotionGuard::for_calibration(&calibration));
     let primitive = file.motion;
     primitive.validate().context("invalid [motion] settings in the cell file")?;
+    let planner = PosePlanner { calibration: calibration.clone(), primitive };
 
     // Motion thread: bounded channels of one — at most one job in flight, never a queue of
     // stale grasps.
     let (job_tx, job_rx) = bounded::<MotionJob>(1);
     let (done_tx, done_rx) = bounded::<MotionDone>(1);
-    let observer = Box::new(RemotePhaseObserver(std::sync::Arc::clone(&link)));
+    let observer = Box::new(twin.phase_observer());
     let motion = std::thread::Builder::new()
         .name("motion".into())
         .spawn(move || motion_thread(guarded, gripper, observer, primitive, job_rx, done_tx))
@@ -145,7 +138,7 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
     let perception = std::thread::Builder::new()
         .name("perception".into())
         .spawn(move || -> PerceptionExit {
-            let mut p = match Perception::for_cell(&cam, budgets, seed, calibration, pipeline) {
+            let mut p = match Perception::for_cell(&cam, budgets, seed, calibration, primitive, pipeline) {
                 Ok(p) => {
                     let _ = ready_tx.send(Ok(()));
                     p
@@ -180,6 +173,13 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
         .context("starting the perception thread")?;
     ready_rx.recv().context("perception thread ended during start-up")??;
 
+    // SIGINT / SIGTERM: the attempt in progress finishes (its primitive ends with the arm
+    // home), no new one starts, the report is written; see `hpsg sim --help` for the exit
+    // code.
+    let interrupt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&interrupt)).context("installing signal handlers")?;
+    }
     let progress = if opts.progress {
         let bar = indicatif::ProgressBar::new(opts.episodes as u64);
         bar.set_style(
@@ -197,7 +197,7 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
         perception_rx: plan_rx,
         motion_tx: job_tx,
         motion_rx: done_rx,
-        truth: if opts.truth { Some(Box::new(LinkTruth(std::sync::Arc::clone(&link)))) } else { None },
+        truth: if opts.truth { Some(Box::new(LinkTruth(twin.clone()))) } else { None },
         max_attempts: file.episode.max_attempts,
         stuck_after: file.episode.stuck_after,
         epsilon: file.policy.epsilon,
@@ -212,6 +212,8 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
         out_of_view_ns: 0,
         protective_stops_this_episode: 0,
         oracle: opts.oracle,
+        planner: Some(planner),
+        interrupt: std::sync::Arc::clone(&interrupt),
         picture_dir: opts.pictures.then(|| opts.out_dir.clone()),
         on_attempt: Box::new(move |a: &AttemptRecord| {
             let line = attempt_line(a);
@@ -246,10 +248,18 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
                     "episode {} seed {}: {:?}, {} attempts, {} successes, {} collisions",
                     ep.episode, ep.seed, ep.end, ep.attempts, ep.successes, ep.collisions
                 );
+                let interrupted = ep.end == crate::cell::EpisodeEnd::Interrupted;
                 episodes.push(ep);
                 attempts.append(&mut atts);
+                if interrupted {
+                    break;
+                }
                 if stop {
                     stopped = true;
+                    break;
+                }
+                if sup.interrupted() {
+                    tracing::warn!("interrupted between episodes");
                     break;
                 }
             }
@@ -274,6 +284,7 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
         commands,
         envelope_refusals,
         stopped_by_fault: stopped,
+        interrupted: interrupt.load(std::sync::atomic::Ordering::Relaxed),
         wall_s: started.elapsed().as_secs_f64(),
     })
 }
@@ -281,7 +292,7 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
 /// One line per attempt for the terminal.
 pub fn attempt_line(a: &AttemptRecord) -> String {
     let fmt_ms = |i: usize| a.stage_ms.map(|s| format!("{:.0}", s[i])).unwrap_or_else(|| "-".into());
-    let e2e = STAGES.iter().position(|s| *s == "frame_to_grasp").map(fmt_ms).unwrap_or_default();
+    let e2e = fmt_ms(Stage::FrameToGrasp.index());
     let what = match (&a.command, &a.fault) {
         (Some(c), _) => format!("grasp ({:.3}, {:.3}, {:.3}) yaw {:5.1}°", c.x, c.y, c.z, c.yaw.to_degrees()),
         (None, Some(f)) => format!("no grasp ({f:?})"),

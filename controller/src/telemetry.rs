@@ -8,14 +8,47 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::time::Duration;
 
-/// Names of the timed stages, in loop order. `frame_to_grasp` is the end-to-end time from
-/// the frame's capture stamp to the planned, checked grasp.
-pub const STAGES: [&str; 9] =
-    ["wait", "validate", "heightmap", "preprocess", "infer", "postprocess", "select", "pose", "frame_to_grasp"];
+/// The timed stages, in loop order. `FrameToGrasp` is the end-to-end time from the frame's
+/// capture stamp to the planned, checked grasp. A typed index: no name is looked up per
+/// frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, strum::IntoStaticStr, strum::EnumString)]
+#[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
+pub enum Stage {
+    Wait,
+    Validate,
+    Heightmap,
+    Preprocess,
+    Infer,
+    Postprocess,
+    Select,
+    Pose,
+    FrameToGrasp,
+}
 
-/// Index of a stage in [`STAGES`].
-pub fn stage_index(name: &str) -> Option<usize> {
-    STAGES.iter().position(|s| *s == name)
+impl Stage {
+    /// Every stage, in loop order (the order of per-cycle stage arrays).
+    pub const ALL: [Stage; 9] = [
+        Stage::Wait,
+        Stage::Validate,
+        Stage::Heightmap,
+        Stage::Preprocess,
+        Stage::Infer,
+        Stage::Postprocess,
+        Stage::Select,
+        Stage::Pose,
+        Stage::FrameToGrasp,
+    ];
+
+    /// snake_case name, as in reports.
+    pub fn name(self) -> &'static str {
+        self.into()
+    }
+
+    /// Position in [`Stage::ALL`] and in per-cycle stage arrays.
+    pub fn index(self) -> usize {
+        self as usize
+    }
 }
 
 pub struct StageHistograms {
@@ -32,29 +65,29 @@ impl Default for StageHistograms {
 impl StageHistograms {
     pub fn new() -> Self {
         // 1 us .. 60 s: anything longer is clamped to the top bucket (and is a fault anyway).
-        let hist = STAGES
+        let hist = Stage::ALL
             .iter()
             .map(|_| Histogram::new_with_bounds(1, 60_000_000, 3).expect("static histogram bounds are valid"))
             .collect();
-        Self { hist, misses: vec![0; STAGES.len()] }
+        Self { hist, misses: vec![0; Stage::ALL.len()] }
     }
 
-    pub fn record(&mut self, stage: usize, d: Duration) {
+    pub fn record(&mut self, stage: Stage, d: Duration) {
         let us = (d.as_micros() as u64).clamp(1, 60_000_000);
-        self.hist[stage].saturating_record(us);
+        self.hist[stage.index()].saturating_record(us);
     }
 
-    pub fn record_miss(&mut self, stage: usize) {
-        self.misses[stage] += 1;
+    pub fn record_miss(&mut self, stage: Stage) {
+        self.misses[stage.index()] += 1;
     }
 
     pub fn summary(&self) -> Vec<StageSummary> {
-        STAGES
+        Stage::ALL
             .iter()
             .zip(&self.hist)
             .zip(&self.misses)
-            .map(|((name, h), misses)| StageSummary {
-                stage: name,
+            .map(|((stage, h), misses)| StageSummary {
+                stage: stage.name(),
                 count: h.len(),
                 p50_ms: h.value_at_quantile(0.5) as f64 / 1e3,
                 p99_ms: h.value_at_quantile(0.99) as f64 / 1e3,
@@ -84,17 +117,31 @@ mod tests {
     #[test]
     fn quantiles_follow_the_recorded_values() {
         let mut h = StageHistograms::new();
-        let infer = stage_index("infer").unwrap();
+        let infer = Stage::Infer;
         for ms in 1..=100u64 {
             h.record(infer, Duration::from_millis(ms));
         }
         h.record_miss(infer);
-        let s = &h.summary()[infer];
+        let s = &h.summary()[infer.index()];
         assert_eq!(s.count, 100);
         assert!((s.p50_ms - 50.0).abs() < 0.1, "{s:?}");
         assert!((s.p99_ms - 99.0).abs() < 0.1, "{s:?}");
         assert!((s.max_ms - 100.0).abs() < 0.1, "{s:?}");
         assert_eq!(s.budget_misses, 1);
         assert_eq!(h.summary()[0].count, 0);
+    }
+
+    #[test]
+    fn stage_names_are_the_report_names_in_loop_order() {
+        let names: Vec<_> = Stage::ALL.iter().map(|s| s.name()).collect();
+        assert_eq!(
+            names,
+            ["wait", "validate", "heightmap", "preprocess", "infer", "postprocess", "select", "pose", "frame_to_grasp"]
+        );
+        for (i, s) in Stage::ALL.iter().enumerate() {
+            assert_eq!(s.index(), i);
+            assert_eq!(s.name().parse::<Stage>().unwrap(), *s);
+            assert_eq!(serde_json::to_value(s).unwrap(), s.name());
+        }
     }
 }

@@ -6,18 +6,23 @@
 //!   memory, and how bad frames are rejected and counted;
 //! * reading and writing frames as PNG files ([`frame_png`]) for replay and inspection.
 //!
-//! Later issues add the device traits (`Arm`, `Gripper`), UR5e kinematics and the real
-//! drivers (RTDE/URScript, Robotiq Modbus RTU) here.
+//! * the device traits [`arm::Arm`] and [`gripper::Gripper`], the grasp primitive that
+//!   executes a planned grasp ([`grasp`]), all three under [`devices`];
+//! * UR5e kinematics ([`kinematics`]), poses ([`geometry`]) and the device link to a device
+//!   process ([`link`]).
 //!
 //! What it must not do: depend on calibration, models, the simulator or the controller.
 //! Everything else in the workspace depends on this crate, never the other way round.
 //! No panics on bad input: every external input is parsed into a typed value or a typed
 //! error.
 
+pub mod arm;
 pub mod devices;
 pub mod frame;
 pub mod frame_png;
 pub mod geometry;
+pub mod grasp;
+pub mod gripper;
 pub mod kinematics;
 pub mod link;
 pub mod transport;

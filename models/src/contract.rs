@@ -72,8 +72,9 @@ use crate::error::{ContractViolation, Rule};
 /// The contract version this build writes and accepts.
 pub const CONTRACT_VERSION: u32 = 1;
 /// Number of yaw bins (rotations) of the action space: 8 x 22.5 deg covers the 180 deg
-/// a parallel-jaw gripper distinguishes.
-pub const ROTATIONS: usize = 8;
+/// a parallel-jaw gripper distinguishes. The planner's constant, re-exported: one number
+/// for the planner, the pre/post-processing and the Q maps.
+pub use hpsg_calib::grasp::ROTATIONS;
 /// Input channels, in order: colour red, green, blue, height.
 pub const INPUT_CHANNELS: usize = 4;
 /// The channel order string v1 requires.

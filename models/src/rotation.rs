@@ -48,25 +48,8 @@
 use crate::contract::{ModelContract, ROTATIONS, min_padded_size};
 use crate::error::{ContractViolation, Rule};
 
-/// Yaw step between rotation bins, degrees.
-pub const YAW_STEP_DEG: f64 = 180.0 / ROTATIONS as f64;
-
-/// Gripper yaw of rotation `i`, degrees (`i * 22.5`).
-pub fn yaw_deg(rotation: usize) -> f64 {
-    rotation as f64 * YAW_STEP_DEG
-}
-
-/// Gripper yaw of rotation `i`, radians.
-pub fn yaw_rad(rotation: usize) -> f64 {
-    yaw_deg(rotation).to_radians()
-}
-
-/// Circular distance between two yaw bins, in bins (0..=4): the gripper is symmetric
-/// under 180 deg, so bin 0 and bin 7 are 1 bin apart.
-pub fn yaw_bin_distance(a: usize, b: usize) -> usize {
-    let d = a.abs_diff(b) % ROTATIONS;
-    d.min(ROTATIONS - d)
-}
+/// Gripper yaw of rotation `i`, radians (the planner's helper: one definition of the bins).
+pub use hpsg_calib::grasp::bin_yaw_rad as yaw_rad;
 
 /// The padded/rotated frame geometry shared by pre- and post-processing.
 #[derive(Debug, Clone, PartialEq)]
@@ -192,14 +175,6 @@ mod tests {
         }
         // Quarter turn: exact, +x of the rotated image is +y (rows) of the heightmap.
         assert_eq!(f.rotated_to_padded(4, 161.0, 160.0), (160.0, 161.0));
-    }
-
-    #[test]
-    fn yaw_distance_is_circular() {
-        assert_eq!(yaw_bin_distance(0, 7), 1);
-        assert_eq!(yaw_bin_distance(1, 5), 4);
-        assert_eq!(yaw_bin_distance(6, 2), 4);
-        assert_eq!(yaw_bin_distance(3, 3), 0);
     }
 
     #[test]

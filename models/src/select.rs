@@ -49,13 +49,6 @@ pub struct Action {
     pub q: f32,
 }
 
-impl Action {
-    /// Gripper yaw in degrees, for a map with `rotations` bins over 180 deg.
-    pub fn yaw_deg(&self, rotations: usize) -> f64 {
-        self.rotation as f64 * 180.0 / rotations as f64
-    }
-}
-
 /// The exploration rule's thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ExplorationRule {

@@ -40,11 +40,19 @@ fn grasp_in(c: &mut Criterion, drive: hpsg_sim::DriveMode, label: &str) {
     let cube = ObjectSpec::block(0, BlockShape::Cube, [0.04; 3]);
     env.reset_with(vec![cube], &[([0.5, 0.05, 0.02], [1.0, 0.0, 0.0, 0.0])]).expect("reset");
     let snap = env.snapshot();
-    let hit = GraspCommand::new(0.5, 0.05, 0.02, 0.0).expect("command");
-    let miss = GraspCommand::new(0.62, -0.12, 0.02, 0.0).expect("command");
+    // Planned once (the planner has its own bench in hpsg-calib): this measures the primitive.
+    let cal = hpsg_calib::Calibration::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../calib/cells/sim.toml"))
+        .expect("calib/cells/sim.toml");
+    let guard = hpsg_calib::guard::MotionGuard::for_calibration(&cal);
+    let primitive = env.config().primitive;
+    let plan = |pose: GraspCommand| {
+        hpsg_calib::grasp::plan_pose(&cal, &pose, &primitive.home, &primitive).expect("plannable grasp")
+    };
+    let hit = plan(GraspCommand::new(0.5, 0.05, 0.02, 0.0).expect("command"));
+    let miss = plan(GraspCommand::new(0.62, -0.12, 0.02, 0.0).expect("command"));
     for (name, cmd) in [("success", hit), ("miss", miss)] {
         env.restore(&snap).expect("restore");
-        let a = env.execute_grasp(&cmd).expect("grasp");
+        let a = env.execute_grasp(&cmd, &guard).expect("grasp");
         eprintln!(
             "grasp/{label}_{name}: success {} collision {} sim time {:.2} s, {} physics steps, wall {:.3} s",
             a.record.success, a.record.collision, a.sim_time_s, a.physics_steps, a.wall_time_s
@@ -56,7 +64,7 @@ fn grasp_in(c: &mut Criterion, drive: hpsg_sim::DriveMode, label: &str) {
         group.bench_function(format!("{label}_{name}"), |b| {
             b.iter(|| {
                 env.restore(&snap).expect("restore");
-                env.execute_grasp(&cmd).expect("grasp")
+                env.execute_grasp(&cmd, &guard).expect("grasp")
             })
         });
     }

@@ -16,6 +16,8 @@ fn env(drive: DriveMode) -> Result<SimEnv, SimError> {
 }
 
 fn main() -> Result<(), SimError> {
+    let cal = hpsg_calib::Calibration::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../calib/cells/sim.toml"))
+        .expect("calib/cells/sim.toml");
     let args: Vec<usize> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
     let scenes = args.first().copied().unwrap_or(20);
     let per_scene = args.get(1).copied().unwrap_or(4);
@@ -62,10 +64,10 @@ fn main() -> Result<(), SimError> {
             };
             arm.restore(&snap_arm)?;
             mocap.restore(&snap_mocap)?;
-            let a = arm.execute_grasp(&cmd)?;
-            let b = mocap.execute_grasp(&cmd)?;
+            let a = arm.execute_pose(&cmd, &cal)?;
+            let b = mocap.execute_pose(&cmd, &cal)?;
             twin.restore(&snap_twin)?;
-            let c = twin.execute_grasp(&GraspCommand { x: cmd.x + 0.0005, ..cmd })?;
+            let c = twin.execute_pose(&GraspCommand { x: cmd.x + 0.0005, ..cmd }, &cal)?;
             same_self += (a.record.success == c.record.success
                 && a.record.collision == c.record.collision
                 && a.record.scene_changed == c.record.scene_changed) as u32;

@@ -18,6 +18,8 @@ fn rss_mib() -> f64 {
 }
 
 fn main() -> Result<(), SimError> {
+    let cal = hpsg_calib::Calibration::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../calib/cells/sim.toml"))
+        .expect("calib/cells/sim.toml");
     let args: Vec<String> = std::env::args().skip(1).collect();
     let attempts: u32 = args.iter().find_map(|a| a.parse().ok()).unwrap_or(1000);
     let quiet = args.iter().any(|a| a == "--quiet");
@@ -44,7 +46,7 @@ fn main() -> Result<(), SimError> {
             env.observe(&mut frame)?;
         }
         let Some(cmd) = env.oracle_grasp() else { continue };
-        let a = env.execute_grasp(&cmd)?;
+        let a = env.execute_pose(&cmd, &cal)?;
         done += 1;
         successes += a.record.success as u32;
         collisions += a.record.collision as u32;

@@ -33,13 +33,14 @@ use crate::scene::SceneConfig;
 use crate::world::{World, WorldState};
 use hpsg_hal::devices::{
     ActivationStatus, Arm, ArmError, ArmState, Gripper, GripperCommand, GripperError, GripperFault, GripperStatus,
-    MoveEnd, MoveOptions, MoveReport, ObjectDetection, PathKind, ProtectiveStop, ProtectiveStopCause,
+    MoveEnd, MoveOptions, MoveReport, ObjectDetection, ProtectiveStop, ProtectiveStopCause,
 };
 use hpsg_hal::geometry::{Pose, top_down};
 use hpsg_hal::kinematics::Joints;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -120,6 +121,8 @@ impl CellConfig {
 pub(crate) struct Shared {
     pub world: Mutex<World>,
     pub config: CellConfig,
+    /// Set by [`Arm::stop`] from any handle; a running motion halts at its next step.
+    pub halt: AtomicBool,
 }
 
 /// An object's state in the scene.
@@ -167,7 +170,7 @@ impl SimCell {
         config.validate()?;
         let mut world = World::new(&config.scene, Vec::new(), &config.home, 1)?;
         world.gripper_ready_open();
-        Ok(Self { shared: Arc::new(Shared { world: Mutex::new(world), config }) })
+        Ok(Self { shared: Arc::new(Shared { world: Mutex::new(world), config, halt: AtomicBool::new(false) }) })
     }
 
     /// The configuration.
@@ -350,8 +353,12 @@ impl SimCell {
 /// A motion plan: set-point and set-point velocity at time `t` from its start.
 enum Plan {
     Joint { q0: Joints, q1: Joints, profile: Trapezoid },
-    Linear { p0: Pose, p1: Pose, profile: Trapezoid, last_q: Joints, tcp_from_flange: Pose },
+    Linear { p0: Pose, p1: Pose, q1: Joints, profile: Trapezoid, last_q: Joints, tcp_from_flange: Pose },
 }
+
+/// Largest joint change (rad) in one 2 ms physics step of a linear move: only an IK branch
+/// change does more (25 rad/s).
+const MAX_STEP_JUMP_RAD: f64 = 0.05;
 
 impl Plan {
     fn duration(&self) -> f64 {
@@ -360,10 +367,9 @@ impl Plan {
         }
     }
 
-    fn target_joints(&self) -> Option<Joints> {
+    fn target_joints(&self) -> Joints {
         match self {
-            Plan::Joint { q1, .. } => Some(*q1),
-            Plan::Linear { .. } => None,
+            Plan::Joint { q1, .. } | Plan::Linear { q1, .. } => *q1,
         }
     }
 
@@ -376,16 +382,28 @@ impl Plan {
                     std::array::from_fn(|j| ds * (q1[j] - q0[j])),
                 ))
             }
-            Plan::Linear { p0, p1, profile, last_q, tcp_from_flange } => {
+            Plan::Linear { p0, p1, q1, profile, last_q, tcp_from_flange } => {
                 let (s, _) = profile.progress(t);
+                if s >= 1.0 {
+                    // The end of the line: the commanded joints themselves, if the walk
+                    // arrived on their IK branch.
+                    let (joint, off) = (0..6)
+                        .map(|j| (j, (q1[j] - last_q[j]).abs()))
+                        .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+                    if off > MAX_STEP_JUMP_RAD {
+                        return Err(ArmError::PathDiscontinuity { joint, jump_rad: off });
+                    }
+                    let qd = std::array::from_fn(|j| (q1[j] - last_q[j]) / dt);
+                    *last_q = *q1;
+                    return Ok((*q1, qd));
+                }
                 let pos = p0.translation.vector.lerp(&p1.translation.vector, s);
                 let rot = p0.rotation.slerp(&p1.rotation, s);
                 let tcp = Pose::from_parts(pos.into(), rot);
                 let q = w.kin.ik_nearest(&(tcp * *tcp_from_flange), last_q).map_err(ArmError::Unreachable)?;
                 for j in 0..6 {
                     let jump = (q[j] - last_q[j]).abs();
-                    // 0.05 rad in 2 ms would be 25 rad/s: only an IK branch change does that.
-                    if jump > 0.05 {
+                    if jump > MAX_STEP_JUMP_RAD {
                         return Err(ArmError::PathDiscontinuity { joint: j, jump_rad: jump });
                     }
                 }
@@ -430,7 +448,16 @@ impl SimArm {
         let mut max_force = 0.0f64;
         let mut settle_start: Option<f64> = None;
         let guard = options.stop_on_contact_n;
+        self.cell.shared.halt.store(false, Ordering::SeqCst);
+        let halt = &self.cell.shared.halt;
         let outcome = self.cell.run_chunks(duration + settle_timeout + 1.0, |w, _| {
+            if halt.load(Ordering::SeqCst) {
+                // stop(): decelerate to standstill where the arm is (the servo's own ramp).
+                let q = w.joints();
+                w.arm.setpoint = q;
+                w.arm.setpoint_vel = [0.0; 6];
+                return ControlFlow::Break(Err(ArmError::Halted));
+            }
             let t = w.time() - t0 + dt; // set-point for the end of this step
             if t <= duration + dt {
                 match plan.sample(w, t.min(duration), dt) {
@@ -473,7 +500,7 @@ impl SimArm {
                 let start = *settle_start.get_or_insert(now);
                 let q = w.joints();
                 let qd = w.joint_velocities();
-                let target = plan.target_joints().unwrap_or(w.arm.setpoint);
+                let target = plan.target_joints();
                 let err = (0..6).map(|j| (q[j] - target[j]).abs()).fold(0.0, f64::max);
                 let vel = qd.iter().map(|v| v.abs()).fold(0.0, f64::max);
                 if (err < 1e-3 && vel < 0.01) || now - start > settle_timeout {
@@ -542,44 +569,34 @@ impl Arm for SimArm {
         self.execute(Plan::Joint { q0, q1: *target, profile }, options)
     }
 
-    fn move_tcp(
-        &mut self,
-        base_from_tcp: &Pose,
-        path: PathKind,
-        options: &MoveOptions,
-    ) -> Result<MoveReport, ArmError> {
+    fn move_linear(&mut self, target: &Joints, options: &MoveOptions) -> Result<MoveReport, ArmError> {
         options.validate()?;
-        check_pose(base_from_tcp)?;
+        if target.iter().any(|v| !v.is_finite()) {
+            return Err(ArmError::NotFinite { what: "joint target" });
+        }
         let q0 = self.ready()?;
         let (kin, tcp_from_flange) = {
             let w = self.cell.lock();
             (w.kin, w.tcp_from_flange)
         };
-        let q1 = kin.ik_nearest(&(base_from_tcp * tcp_from_flange), &q0).map_err(ArmError::Unreachable)?;
-        match path {
-            PathKind::Joint => {
-                let distance = (0..6).map(|j| (q1[j] - q0[j]).abs()).fold(0.0, f64::max);
-                let profile =
-                    Trapezoid::new(distance, options.limits.joint_speed_rad_s, options.limits.joint_accel_rad_s2);
-                self.execute(Plan::Joint { q0, q1, profile }, options)
-            }
-            PathKind::Linear => {
-                let p0 = kin.fk(&q0) * tcp_from_flange.inverse();
-                let l = &options.limits;
-                let lin = Trapezoid::new(
-                    (base_from_tcp.translation.vector - p0.translation.vector).norm(),
-                    l.tcp_speed_m_s,
-                    l.tcp_accel_m_s2,
-                );
-                let rot = Trapezoid::new(
-                    p0.rotation.angle_to(&base_from_tcp.rotation),
-                    l.tcp_angular_speed_rad_s,
-                    l.joint_accel_rad_s2,
-                );
-                let profile = slowest(&[lin, rot]);
-                self.execute(Plan::Linear { p0, p1: *base_from_tcp, profile, last_q: q0, tcp_from_flange }, options)
-            }
-        }
+        kin.limits.check(target).map_err(ArmError::OutsideJointLimits)?;
+        let flange_from_tcp = tcp_from_flange.inverse();
+        let p0 = kin.fk(&q0) * flange_from_tcp;
+        let p1 = kin.fk(target) * flange_from_tcp;
+        check_pose(&p1)?;
+        let l = &options.limits;
+        let lin =
+            Trapezoid::new((p1.translation.vector - p0.translation.vector).norm(), l.tcp_speed_m_s, l.tcp_accel_m_s2);
+        let rot = Trapezoid::new(p0.rotation.angle_to(&p1.rotation), l.tcp_angular_speed_rad_s, l.joint_accel_rad_s2);
+        let profile = slowest(&[lin, rot]);
+        self.execute(Plan::Linear { p0, p1, q1: *target, profile, last_q: q0, tcp_from_flange }, options)
+    }
+
+    fn stop(&mut self) -> Result<(), ArmError> {
+        // A motion in progress (on another handle) halts at its next step; a still arm
+        // simply keeps holding its set-point.
+        self.cell.shared.halt.store(true, Ordering::SeqCst);
+        Ok(())
     }
 
     fn protective_stop(&mut self) -> Result<Option<ProtectiveStop>, ArmError> {

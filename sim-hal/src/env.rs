@@ -40,9 +40,11 @@ use crate::cell::{CellConfig, SimCell, Snapshot};
 use crate::error::{SimError, SimResult};
 use crate::objects::{Scenario, random_quat, sample_objects};
 use crate::world::ContactEvent;
+use hpsg_calib::config::Calibration;
+use hpsg_calib::guard::{GuardedArm, MotionGuard};
 use hpsg_hal::devices::{
-    Arm, GraspAttemptRecord, GraspCommand, GraspObserver, GraspPhase, GraspPrimitiveConfig, MotionLimits, MoveOptions,
-    OutcomeSource, run_grasp_primitive,
+    Arm, ArmError, GraspAttemptRecord, GraspCommand, GraspObserver, GraspPhase, GraspPlan, GraspPrimitiveConfig,
+    MotionLimits, MoveOptions, OutcomeSource, run_grasp_primitive,
 };
 use hpsg_hal::frame::RgbdFrame;
 use hpsg_hal::geometry::{UrPose, top_down};
@@ -504,19 +506,21 @@ impl SimEnv {
         Ok(())
     }
 
-    /// Run the grasp primitive for `command` and return the attempt's record.
-    pub fn execute_grasp(&mut self, command: &GraspCommand) -> SimResult<SimAttempt> {
+    /// Run the grasp primitive on `plan` behind `guard` (the same safety layer as the cell's
+    /// motion thread) and return the attempt's record.
+    pub fn execute_grasp(&mut self, plan: &GraspPlan, guard: &MotionGuard) -> SimResult<SimAttempt> {
         if self.episode.status.is_over() {
             return Err(SimError::EpisodeOver(self.episode.status.name()));
         }
-        command.validate()?;
+        plan.validate()?;
+        let command = plan.grasp;
         let wall0 = Instant::now();
         let (t0, steps0) = {
             let w = self.cell.lock();
             (w.time(), w.steps)
         };
         let before = self.cell.objects();
-        let mut arm = self.cell.arm();
+        let mut arm = GuardedArm::new(self.cell.arm(), *guard);
         let mut gripper = self.cell.gripper();
         let mut truth = GroundTruth {
             cell: self.cell.clone(),
@@ -524,14 +528,23 @@ impl SimEnv {
             carried_phase_seen: false,
             carried: Vec::new(),
         };
-        let report = run_grasp_primitive(&mut arm, &mut gripper, command, &self.config.primitive, &mut truth)?;
+        let report = run_grasp_primitive(&mut arm, &mut gripper, plan, &self.config.primitive, &mut truth)?;
         if report.fault.is_some() {
             tracing::debug!(fault = ?report.fault, "grasp primitive ended early");
         }
         self.recover_home()?;
         // Let released or pushed objects come to rest before judging the scene.
         self.cell.step(150);
-        self.judge_attempt(&before, &truth.carried, report, wall0, t0, steps0)
+        self.judge_attempt(&before, &truth.carried, command, report, wall0, t0, steps0)
+    }
+
+    /// Plan `pose` from home with the twin's primitive through `calibration` (the cell's
+    /// planner) and run it behind the calibration's guard: scripted grasps of examples,
+    /// benches and tests go through the same planner and safety layer as the cell's.
+    pub fn execute_pose(&mut self, pose: &GraspCommand, calibration: &Calibration) -> SimResult<SimAttempt> {
+        let primitive = self.config.primitive;
+        let plan = hpsg_calib::grasp::plan_pose(calibration, pose, &primitive.home, &primitive)?;
+        self.execute_grasp(&plan, &MotionGuard::for_calibration(calibration))
     }
 
     /// The ground-truth verdict on an attempt (shared by [`Self::execute_grasp`] and
@@ -540,6 +553,7 @@ impl SimEnv {
         &mut self,
         before: &[crate::cell::ObjectState],
         carried_ids: &[usize],
+        command: GraspCommand,
         report: hpsg_hal::devices::GraspReport,
         wall0: Instant,
         t0: f64,
@@ -608,7 +622,7 @@ impl SimEnv {
         Ok(SimAttempt {
             record: GraspAttemptRecord {
                 attempt: e.attempts,
-                command: report.command,
+                command,
                 success,
                 collision,
                 scene_changed: Some(scene_changed),
@@ -642,8 +656,14 @@ impl SimEnv {
         let mut up = state.base_from_tcp;
         up.translation.z = (up.translation.z + 0.1).max(self.config.primitive.lift_z_m);
         let transit = MoveOptions::new(self.config.primitive.transit);
-        let moved = arm
-            .move_tcp(&up, hpsg_hal::devices::PathKind::Linear, &MoveOptions::new(self.config.primitive.fine))
+        let (kin, tcp_from_flange) = {
+            let w = self.cell.lock();
+            (w.kin, w.tcp_from_flange)
+        };
+        let moved = kin
+            .ik_nearest(&(up * tcp_from_flange), &state.joints)
+            .map_err(ArmError::Unreachable)
+            .and_then(|q| arm.move_linear(&q, &MoveOptions::new(self.config.primitive.fine)))
             .and_then(|_| arm.move_joints(&home, &transit));
         if let Err(e) = moved {
             tracing::warn!(error = %e, "arm could not move home after a fault; placing it home");

@@ -1,7 +1,7 @@
 //! The crate's error type. Every fallible public function returns [`SimError`]; nothing
 //! panics on bad input.
 
-use hpsg_hal::devices::{ArmError, GraspError, GripperError};
+use hpsg_hal::devices::{ArmError, GripperError, PrimitiveError};
 use hpsg_hal::transport::TransportError;
 use std::path::PathBuf;
 
@@ -41,6 +41,8 @@ pub enum SimError {
     #[error("snapshot rejected: {0}")]
     Snapshot(String),
     /// The episode has ended; call `reset`.
+    #[error("the planner refused the grasp: {0}")]
+    Unplannable(#[from] hpsg_calib::grasp::GraspError),
     #[error("episode is over ({0}); call reset")]
     EpisodeOver(&'static str),
     #[error(transparent)]
@@ -48,7 +50,7 @@ pub enum SimError {
     #[error(transparent)]
     Gripper(#[from] GripperError),
     #[error(transparent)]
-    Grasp(#[from] GraspError),
+    Grasp(#[from] PrimitiveError),
     #[error(transparent)]
     Transport(#[from] TransportError),
 }

@@ -13,20 +13,25 @@
 //!    (`hpsg_hal::frame::RgbdFrame`, depth in 0.1 mm units) and a front view for humans;
 //!    [`run_camera_publisher`] publishes them on iceoryx2 exactly like a camera process.
 //! 3. **The training environment.** [`SimEnv`]: `reset(seed)`, `observe(&mut frame)`,
-//!    `execute_grasp(&command)` → [`SimAttempt`] (success, collision during descent, scene
-//!    change, per-phase timings), episode rules, snapshot/restore — all in-process.
+//!    `execute_grasp(&plan, &guard)` (a planner's `GraspPlan` behind the cell's safety
+//!    layer) → [`SimAttempt`] (success, collision during descent, scene change, per-phase
+//!    timings), episode rules, snapshot/restore — all in-process.
+//! 4. **The device process** `hpsg-twin` ([`twin`]): the camera on iceoryx2 and the arm and
+//!    gripper on the device link, for a controller in another process.
 //!
 //! ## Quick start
 //!
 //! ```no_run
 //! use hpsg_sim::prelude::*;
-//! # fn main() -> Result<(), SimError> {
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! let mut env = SimEnv::new(EnvConfig::default())?;   // blocks10
 //! env.reset(42)?;
 //! let mut frame = RgbdFrame::new_boxed();
 //! env.observe(&mut frame)?;                            // 640x480 RGB-D
 //! let target = env.cell().objects()[0].position;      // ground truth, for a scripted policy
-//! let attempt = env.execute_grasp(&GraspCommand::new(target[0], target[1], target[2], 0.0)?)?;
+//! let cal = hpsg_calib::Calibration::from_file("calib/cells/sim.toml")?;
+//! // Planned from home through the cell's planner, run behind its guard.
+//! let attempt = env.execute_pose(&GraspCommand::new(target[0], target[1], target[2], 0.0)?, &cal)?;
 //! println!("success {} collision {}", attempt.record.success, attempt.record.collision);
 //! # Ok(()) }
 //! ```
@@ -71,6 +76,7 @@ pub mod error;
 pub mod motion;
 pub mod objects;
 pub mod scene;
+pub mod twin;
 mod world;
 mod xml;
 
@@ -93,6 +99,6 @@ pub mod prelude {
         CameraOptions, CellConfig, EnvConfig, EpisodeStatus, Pacing, Scenario, SimArm, SimAttempt, SimCamera, SimCell,
         SimEnv, SimError, SimGripper,
     };
-    pub use hpsg_hal::devices::{Arm, GraspCommand, Gripper, MotionLimits, MoveOptions, PathKind};
+    pub use hpsg_hal::devices::{Arm, GraspCommand, GraspPlan, Gripper, MotionLimits, MoveOptions};
     pub use hpsg_hal::frame::RgbdFrame;
 }

@@ -7,11 +7,10 @@
 use hpsg_calib::config::Calibration;
 use hpsg_calib::grasp::{GraspAction, plan_action};
 use hpsg_calib::projection::HeightmapProjector;
-use hpsg_hal::devices::{Arm, MotionLimits, MoveOptions, PathKind};
+use hpsg_hal::devices::{Arm, MotionLimits, MoveOptions};
 use hpsg_hal::frame::{FrameLimits, FrameValidator, RgbdFrame, monotonic_now_ns};
 use hpsg_hal::geometry::yaw_of;
 use hpsg_sim::env::{EnvConfig, SimEnv};
-use std::f64::consts::PI;
 use std::path::Path;
 
 #[test]
@@ -30,20 +29,20 @@ fn heightmap_pixel_to_pose_to_ik_to_physics_lands_on_the_cell() {
     let mut arm = env.cell().arm();
     for (row, col, rotation) in [(112, 112, 0), (20, 25, 2), (200, 40, 5), (60, 200, 7), (210, 210, 3)] {
         let current = arm.state().unwrap().joints;
-        let plan = plan_action(&cal, &hm, GraspAction { rotation, row, col }, &current).unwrap();
-        // The planned grasp point, 2 cm higher so the fingers stay clear of the table.
-        let mut target = plan.base_from_tcp;
-        target.translation.z += 0.02;
-        arm.move_tcp(&target, PathKind::Joint, &MoveOptions::new(MotionLimits::TRANSIT)).unwrap();
+        let primitive = env.config().primitive;
+        let plan = plan_action(&cal, &hm, GraspAction { rotation, row, col }, &current, &primitive).unwrap();
+        // The plan's pre-grasp joints: straight above the grasp point, clear of the table.
+        arm.move_joints(&plan.pre_grasp, &MoveOptions::new(MotionLimits::TRANSIT)).unwrap();
         let tcp = arm.state().unwrap().base_from_tcp;
         let (x, y) = cal.workspace().cell_center(row, col).unwrap();
         let err_mm = ((tcp.translation.x - x).hypot(tcp.translation.y - y)) * 1e3;
         eprintln!("cell ({row}, {col}) rotation {rotation}: TCP {err_mm:.3} mm from the cell centre");
         assert!(err_mm < 2.0, "cell ({row}, {col}): TCP landed {err_mm:.2} mm from the cell centre");
-        // Same grasp orientation, modulo the gripper's half-turn symmetry.
-        let dyaw = (yaw_of(&tcp) - plan.yaw_rad).rem_euclid(PI);
-        let dyaw = dyaw.min(PI - dyaw).to_degrees();
+        // Exactly the plan's yaw (not merely the same grasp modulo the half-turn symmetry):
+        // nobody downstream of the planner changes it.
+        let dyaw = hpsg_hal::geometry::wrap_angle(yaw_of(&tcp) - plan.grasp.yaw).abs().to_degrees();
         assert!(dyaw < 1.0, "cell ({row}, {col}) rotation {rotation}: yaw off by {dyaw:.2} deg");
-        assert!((tcp.translation.z - target.translation.z).abs() < 0.002, "z {}", tcp.translation.z);
+        let above = plan.grasp.z + primitive.pre_grasp_height_m;
+        assert!((tcp.translation.z - above).abs() < 0.002, "z {}", tcp.translation.z);
     }
 }

@@ -4,15 +4,34 @@
 //! contexts are per test). Nothing here asserts wall-clock time.
 
 use hpsg_hal::devices::{
-    Arm, ArmError, GraspCommand, Gripper, MotionLimits, MoveOptions, ObjectDetection, PathKind, ProtectiveStopCause,
+    Arm, ArmError, GraspCommand, Gripper, MotionLimits, MoveOptions, ObjectDetection, ProtectiveStopCause,
 };
 use hpsg_hal::frame::{FrameLimits, FrameValidator, RgbdFrame, monotonic_now_ns};
+use hpsg_hal::geometry::Pose;
 use hpsg_hal::geometry::top_down;
+use hpsg_hal::kinematics::{Joints, KinematicsError, UrParams};
 use hpsg_sim::prelude::*;
 use hpsg_sim::{BlockShape, EpisodeRules, ObjectSpec};
 use nalgebra::{Point3, Vector3};
 
 const IDENTITY: [f64; 4] = [1.0, 0.0, 0.0, 0.0];
+
+/// The sim calibration (calib/cells/sim.toml): the planner and envelope of every grasp.
+fn calibration() -> hpsg_calib::Calibration {
+    hpsg_calib::Calibration::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../calib/cells/sim.toml")).unwrap()
+}
+
+/// Plan `pose` from home with the twin's primitive and run it behind the cell's guard.
+fn grasp(env: &mut SimEnv, pose: &GraspCommand) -> Result<SimAttempt, SimError> {
+    env.execute_pose(pose, &calibration())
+}
+
+/// IK of a TCP target nearest the arm's joints (what a planner does for these low-level
+/// motion tests).
+fn ik(arm: &mut SimArm, base_from_tcp: &Pose) -> Result<Joints, KinematicsError> {
+    let q = arm.state().unwrap().joints;
+    UrParams::sim().ik_nearest(&(base_from_tcp * hpsg_sim::flange_from_tcp().inverse()), &q)
+}
 
 fn cube(side: f64) -> ObjectSpec {
     ObjectSpec::block(0, BlockShape::Cube, [side; 3])
@@ -30,7 +49,7 @@ fn scripted_grasp_at_block_centre_succeeds() {
     let mut env = env_with_cube(0.5, 0.05, 0.04);
     let p = env.cell().objects()[0].position;
     assert!((p[2] - 0.02).abs() < 1e-3, "cube resting on the table: {p:?}");
-    let a = env.execute_grasp(&GraspCommand::new(p[0], p[1], p[2], 0.3).unwrap()).unwrap();
+    let a = grasp(&mut env, &GraspCommand::new(p[0], p[1], p[2], 0.3).unwrap()).unwrap();
     let r = &a.record;
     assert!(r.success, "{a:#?}");
     assert!(!r.collision, "{a:#?}");
@@ -60,7 +79,7 @@ fn scripted_grasps_succeed_on_a_random_blocks10_scene() {
     let mut successes = 0;
     for _ in 0..4 {
         let cmd = env.oracle_grasp().expect("blocks left");
-        let a = env.execute_grasp(&cmd).unwrap();
+        let a = grasp(&mut env, &cmd).unwrap();
         successes += a.record.success as u32;
         if a.episode.is_over() {
             break;
@@ -73,7 +92,7 @@ fn scripted_grasps_succeed_on_a_random_blocks10_scene() {
 fn grasp_on_empty_table_fails_without_collision() {
     let mut env = env_with_cube(0.35, -0.15, 0.04);
     let before = env.cell().objects();
-    let a = env.execute_grasp(&GraspCommand::new(0.6, 0.1, 0.02, 0.0).unwrap()).unwrap();
+    let a = grasp(&mut env, &GraspCommand::new(0.6, 0.1, 0.02, 0.0).unwrap()).unwrap();
     assert!(!a.record.success);
     assert!(!a.record.collision, "{a:#?}");
     assert_eq!(a.record.scene_changed, Some(false));
@@ -89,7 +108,7 @@ fn grasp_on_empty_table_fails_without_collision() {
 fn descent_onto_a_block_edge_is_a_collision() {
     let mut env = env_with_cube(0.5, 0.0, 0.04);
     // One finger (4.3 cm from the TCP along tool x when open) comes down on the cube's top.
-    let a = env.execute_grasp(&GraspCommand::new(0.54, 0.0, 0.02, 0.0).unwrap()).unwrap();
+    let a = grasp(&mut env, &GraspCommand::new(0.54, 0.0, 0.02, 0.0).unwrap()).unwrap();
     assert!(a.record.collision, "{a:#?}");
     assert!(!a.record.success);
     let c = a.collision_contact.as_ref().unwrap();
@@ -106,11 +125,11 @@ fn snapshot_restore_reproduces_the_same_outcome() {
     env.reset(5).unwrap();
     let snap = env.snapshot();
     let cmd = env.oracle_grasp().unwrap();
-    let a = env.execute_grasp(&cmd).unwrap();
+    let a = grasp(&mut env, &cmd).unwrap();
     let objects_a = env.cell().objects();
     env.restore(&snap).unwrap();
     assert_eq!(env.episode().attempts, 0);
-    let b = env.execute_grasp(&cmd).unwrap();
+    let b = grasp(&mut env, &cmd).unwrap();
     let objects_b = env.cell().objects();
     assert_eq!(a.record, b.record);
     assert_eq!(a.carried, b.carried);
@@ -215,17 +234,17 @@ fn episode_stuck_rule_and_attempt_limit() {
     env.reset_with(vec![cube(0.04)], &[([0.35, -0.15, 0.02], IDENTITY)]).unwrap();
     let miss = GraspCommand::new(0.65, 0.15, 0.03, 0.0).unwrap();
     for k in 1..=3 {
-        let a = env.execute_grasp(&miss).unwrap();
+        let a = grasp(&mut env, &miss).unwrap();
         assert_eq!(a.episode, if k < 3 { EpisodeStatus::Running } else { EpisodeStatus::Stuck });
     }
     assert_eq!(env.episode().unchanged_streak, 3);
-    assert!(matches!(env.execute_grasp(&miss), Err(SimError::EpisodeOver(_))));
+    assert!(matches!(grasp(&mut env, &miss), Err(SimError::EpisodeOver(_))));
 
     config.rules = EpisodeRules { max_attempts: 2, stuck_after: 10 };
     let mut env = SimEnv::new(config).unwrap();
     env.reset_with(vec![cube(0.04)], &[([0.35, -0.15, 0.02], IDENTITY)]).unwrap();
-    env.execute_grasp(&miss).unwrap();
-    let a = env.execute_grasp(&miss).unwrap();
+    grasp(&mut env, &miss).unwrap();
+    let a = grasp(&mut env, &miss).unwrap();
     assert_eq!(a.episode, EpisodeStatus::AttemptLimit);
     assert_eq!(a.record.attempt, 2);
 }
@@ -246,9 +265,11 @@ fn gripper_reports_the_2f85_object_flag() {
     assert!(s.position < 0.05);
     // Around the cube: contact while closing (gOBJ 2).
     let above = top_down(Vector3::new(0.5, 0.0, 0.15), 0.0);
-    arm.move_tcp(&above, PathKind::Joint, &MoveOptions::new(MotionLimits::TRANSIT)).unwrap();
+    let q = ik(&mut arm, &above).unwrap();
+    arm.move_joints(&q, &MoveOptions::new(MotionLimits::TRANSIT)).unwrap();
     let at = top_down(Vector3::new(0.5, 0.0, 0.02), 0.0);
-    let r = arm.move_tcp(&at, PathKind::Linear, &MoveOptions::guarded(MotionLimits::FINE, 25.0)).unwrap();
+    let q = ik(&mut arm, &at).unwrap();
+    let r = arm.move_linear(&q, &MoveOptions::guarded(MotionLimits::FINE, 25.0)).unwrap();
     assert!((r.base_from_tcp.translation.z - 0.02).abs() < 2e-3, "{:?}", r.base_from_tcp.translation);
     let s = gripper.close(0.5, 0.5).unwrap();
     assert_eq!(s.object, ObjectDetection::ContactClosing);
@@ -269,7 +290,7 @@ fn arm_refuses_bad_targets_and_protective_stops_on_hard_contact() {
     assert!(matches!(arm.move_joints(&[0.0, 0.0, 4.0, 0.0, 0.0, 0.0], &transit), Err(ArmError::OutsideJointLimits(_))));
     assert!(matches!(arm.move_joints(&[f64::NAN; 6], &transit), Err(ArmError::NotFinite { .. })));
     let far = top_down(Vector3::new(2.0, 0.0, 0.2), 0.0);
-    assert!(matches!(arm.move_tcp(&far, PathKind::Joint, &transit), Err(ArmError::Unreachable(_))));
+    assert!(ik(&mut arm, &far).is_err(), "2 m away is out of reach");
     let mut too_fast = MotionLimits::TRANSIT;
     too_fast.tcp_speed_m_s = 5.0;
     assert!(matches!(arm.move_joints(&q, &MoveOptions::new(too_fast)), Err(ArmError::InvalidLimits { .. })));
@@ -279,15 +300,17 @@ fn arm_refuses_bad_targets_and_protective_stops_on_hard_contact() {
 
     // Drive the TCP 2 cm into the table without a contact guard: protective stop.
     let above = top_down(Vector3::new(0.6, 0.1, 0.1), 0.0);
-    arm.move_tcp(&above, PathKind::Joint, &transit).unwrap();
+    let q_above = ik(&mut arm, &above).unwrap();
+    arm.move_joints(&q_above, &transit).unwrap();
     let into = top_down(Vector3::new(0.6, 0.1, -0.03), 0.0);
-    let err = arm.move_tcp(&into, PathKind::Linear, &MoveOptions::new(MotionLimits::FINE)).unwrap_err();
+    let q_into = ik(&mut arm, &into).unwrap();
+    let err = arm.move_linear(&q_into, &MoveOptions::new(MotionLimits::FINE)).unwrap_err();
     let ArmError::ProtectiveStop(stop) = err else { panic!("expected a protective stop, got {err:?}") };
     assert!(matches!(stop.cause, ProtectiveStopCause::Collision { force_n } if force_n > 150.0));
     assert!(arm.protective_stop().unwrap().is_some());
     assert!(matches!(arm.move_joints(&q, &transit), Err(ArmError::ProtectiveStop(_))));
     arm.clear_protective_stop().unwrap();
-    arm.move_tcp(&above, PathKind::Linear, &MoveOptions::new(MotionLimits::FINE)).unwrap();
+    arm.move_linear(&q_above, &MoveOptions::new(MotionLimits::FINE)).unwrap();
     arm.move_joints(&q, &transit).unwrap();
 }
 
@@ -362,7 +385,7 @@ fn mocap_drive_gives_the_same_outcomes_on_the_scripted_cases() {
     ];
     for (x, success, collision) in cases {
         env.reset_with(vec![cube(0.04)], &[([0.5, 0.0, 0.02], IDENTITY)]).unwrap();
-        let a = env.execute_grasp(&GraspCommand::new(x, 0.0, 0.02, 0.0).unwrap()).unwrap();
+        let a = grasp(&mut env, &GraspCommand::new(x, 0.0, 0.02, 0.0).unwrap()).unwrap();
         assert_eq!((a.record.success, a.record.collision), (success, collision), "x = {x}: {a:#?}");
     }
     // No arm joints in this mode: the arm reports its set-point, at home after the attempt.

@@ -2,7 +2,7 @@
 //!
 //! The same [`Perception`] cycle the cell runs (receive → validate → heightmap → pre →
 //! infer → post → select → pose), on frames from a camera in another process over
-//! iceoryx2: by default the MuJoCo twin's camera (started as `hpsg sim serve`, scene reset
+//! iceoryx2: by default the MuJoCo twin's camera (started as `hpsg-twin`, scene reset
 //! with `--seed`), or with `--live` whatever publishes on the cell's camera service (a
 //! real camera on the cell PC). Nothing moves: the plans are timed and thrown away.
 //!
@@ -108,15 +108,14 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
         let sim = crate::run::require_sim(&cell)?;
         camera.service = format!("hpsg/bench/{}/rgbd", std::process::id());
         let t = Twin::spawn(&sim.scenario, &camera.service, sim.camera_fps, &[])?;
-        let mut devices = RemoteDevices::connect(&t.addr, LinkOptions::default())
+        let devices = RemoteDevices::connect(&t.addr, LinkOptions::default())
             .with_context(|| format!("connecting to the twin at {}", t.addr))?;
-        let objects = devices
-            .call_extension("sim_reset", serde_json::json!({ "seed": a.seed }))
-            .context("resetting the twin's scene")?;
+        let devices = devices.split();
+        let objects = devices.2.reset(a.seed).context("resetting the twin's scene")?;
         tracing::info!(%objects, seed = a.seed, "twin scene ready");
         twin = Some((t, devices));
     }
-    let mut p = Perception::for_cell(&camera, file.budgets_ms, file.policy.seed, calibration, pipeline)?;
+    let mut p = Perception::for_cell(&camera, file.budgets_ms, file.policy.seed, calibration, file.motion, pipeline)?;
     let home = file.motion.home;
     let mut not_before_ns = 0;
     let bar = indicatif::ProgressBar::new(u64::from(a.warmup + a.cycles));
@@ -146,7 +145,7 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
         frames_rejected: p.frame_stats().rejected_total(),
         wall_s,
         model: cell.model_path.display().to_string(),
-        camera: if a.live { format!("live: {}", camera.service) } else { "MuJoCo twin (hpsg sim serve)".into() },
+        camera: if a.live { format!("live: {}", camera.service) } else { "MuJoCo twin (hpsg-twin)".into() },
         intra_threads: file.policy.intra_threads,
         loadavg_before: load_before,
         loadavg_after: loadavg(),

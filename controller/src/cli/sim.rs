@@ -1,8 +1,10 @@
 //! `hpsg sim`, `hpsg sim serve`, `hpsg run`: the cell, on the twin or on devices.
+//!
+//! The twin is its own binary, `hpsg-twin` (crate `hpsg-sim`), found next to this one:
+//! `hpsg` never links MuJoCo or EGL. `hpsg sim serve ARGS` runs `hpsg-twin ARGS`.
 
 use crate::config::CellConfig;
 use crate::run::{RunOptions, require_sim, run_cell};
-use crate::sim_serve::{Injection, ServeOptions, serve};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use std::io::{BufRead, BufReader};
@@ -57,42 +59,40 @@ pub struct SimArgs {
     /// Twin fault injection (tests): only every k-th frame has valid depth.
     #[arg(long, hide = true)]
     pub valid_depth_every: Option<u64>,
-    /// Twin fault injection (tests): `protective-stop@N` or `gripper-fault@N` (repeatable).
+    /// Twin fault injection (tests): `protective-stop@N` or `gripper-fault@N` (repeatable;
+    /// checked by the twin).
     #[arg(long, hide = true)]
-    pub inject: Vec<Injection>,
+    pub inject: Vec<String>,
 }
 
 #[derive(Debug, Subcommand)]
 pub enum SimSub {
-    /// Run only the twin (camera on iceoryx2 + devices on TCP) for a controller elsewhere.
+    /// Run only the twin (`hpsg-twin`: camera on iceoryx2 + devices on TCP) for a controller
+    /// elsewhere; every argument goes to `hpsg-twin` (see `hpsg-twin --help`).
     Serve(ServeArgs),
 }
 
 #[derive(Debug, Args)]
 pub struct ServeArgs {
-    #[arg(long, default_value = "blocks10")]
-    pub scenario: String,
-    /// Device link address; port 0 picks a free one (printed on stdout).
-    #[arg(long, default_value = "127.0.0.1:0")]
-    pub listen: String,
-    #[arg(long, default_value = hpsg_hal::transport::DEFAULT_CAMERA_SERVICE)]
-    pub service: String,
-    #[arg(long, default_value_t = 15.0)]
-    pub camera_fps: f64,
-    /// Exit after this many controller connections.
-    #[arg(long)]
-    pub connections: Option<u32>,
-    /// Fault injection: the camera stops publishing after this many frames (as if its
-    /// process died).
-    #[arg(long)]
-    pub camera_frames: Option<u64>,
-    /// Fault injection: only every k-th frame has valid depth.
-    #[arg(long)]
-    pub valid_depth_every: Option<u64>,
-    /// Fault injection: `protective-stop@N` (latched as attempt N descends) or
-    /// `gripper-fault@N` (over-current as attempt N closes); repeatable.
-    #[arg(long)]
-    pub inject: Vec<Injection>,
+    /// Arguments of `hpsg-twin`.
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+    pub args: Vec<String>,
+}
+
+/// The `hpsg-twin` binary next to this one (the same build puts both in one directory).
+pub fn twin_binary() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the hpsg binary")?;
+    let dir = exe.parent().context("the hpsg binary has no directory")?;
+    // Test harnesses run from target/*/deps; the binaries are one level up.
+    for candidate in [dir.join("hpsg-twin"), dir.join("../hpsg-twin")] {
+        if candidate.is_file() {
+            return Ok(candidate);
+        }
+    }
+    bail!(
+        "hpsg-twin not found next to {} (build it: cargo build -p hpsg-sim --bin hpsg-twin, same profile)",
+        exe.display()
+    )
 }
 
 #[derive(Debug, Args)]
@@ -113,6 +113,12 @@ pub struct RunArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
+
+/// Exit code of a run that a fault stopped (the cell in its safe state, the report written).
+pub const EXIT_FAULT: u8 = 4;
+/// Exit code of a run ended by SIGINT / SIGTERM (after the attempt in progress, the arm
+/// home, the report written): 128 + SIGINT, as shells report an interrupt.
+pub const EXIT_INTERRUPTED: u8 = 130;
 
 fn default_out(prefix: &str) -> PathBuf {
     let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
@@ -146,12 +152,16 @@ fn finish(opts: &RunOptions, title: &str) -> anyhow::Result<ExitCode> {
     println!("report: {} ({})", html.display(), json.display());
     if outcome.stopped_by_fault {
         eprintln!("error: the run was stopped by a fault (see the log above and the report)");
-        return Ok(ExitCode::from(4));
+        return Ok(ExitCode::from(EXIT_FAULT));
+    }
+    if outcome.interrupted {
+        eprintln!("interrupted: the attempt in progress finished, the arm is home, the report is written");
+        return Ok(ExitCode::from(EXIT_INTERRUPTED));
     }
     Ok(ExitCode::SUCCESS)
 }
 
-/// A twin process (`hpsg sim serve --connections 1`) this process started.
+/// A twin process (`hpsg-twin --connections 1`) this process started.
 pub struct Twin {
     child: std::process::Child,
     /// Its device-link address.
@@ -161,10 +171,15 @@ pub struct Twin {
 impl Twin {
     /// Start the twin on camera service `service` and wait for its address line.
     pub fn spawn(scenario: &str, service: &str, camera_fps: f64, extra: &[String]) -> anyhow::Result<Self> {
-        let exe = std::env::current_exe().context("locating the hpsg binary")?;
-        tracing::info!(%scenario, "starting the MuJoCo twin (hpsg sim serve)");
-        let mut child = Command::new(exe)
-            .args(["sim", "serve", "--scenario", scenario, "--service", service, "--connections", "1"])
+        let exe = twin_binary()?;
+        tracing::info!(%scenario, twin = %exe.display(), "starting the MuJoCo twin");
+        let mut child = Command::new(exe);
+        // Its own process group: a Ctrl-C in the terminal reaches only this process, which
+        // finishes the motion in progress over the link and then closes it (the twin then
+        // exits); the twin is never killed under a moving arm.
+        std::os::unix::process::CommandExt::process_group(&mut child, 0);
+        let mut child = child
+            .args(["--scenario", scenario, "--service", service, "--connections", "1"])
             .args(["--camera-fps", &camera_fps.to_string()])
             .args(extra)
             .stdout(Stdio::piped())
@@ -206,17 +221,12 @@ impl Twin {
 
 pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     if let Some(SimSub::Serve(s)) = args.serve {
-        serve(&ServeOptions {
-            scenario: s.scenario,
-            listen: s.listen,
-            service: s.service,
-            camera_fps: s.camera_fps,
-            connections: s.connections,
-            camera_frames: s.camera_frames,
-            valid_depth_every: s.valid_depth_every,
-            inject: s.inject,
-        })?;
-        return Ok(ExitCode::SUCCESS);
+        let status = Command::new(twin_binary()?).args(&s.args).status().context("running hpsg-twin")?;
+        return Ok(match status.code() {
+            Some(0) => ExitCode::SUCCESS,
+            Some(c) => ExitCode::from(u8::try_from(c).unwrap_or(1)),
+            None => ExitCode::from(1),
+        });
     }
     let cell_path = args.cell.unwrap_or_else(default_cell);
     let mut cell = CellConfig::load(&cell_path)?;
@@ -249,7 +259,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
         extra.extend(["--valid-depth-every".into(), k.to_string()]);
     }
     for i in &args.inject {
-        extra.extend(["--inject".into(), i.to_string()]);
+        extra.extend(["--inject".into(), i.clone()]);
     }
     let twin = Twin::spawn(&scenario, &service, sim.camera_fps, &extra)?;
     let addr = twin.addr.clone();

@@ -40,14 +40,29 @@ pub struct ControllerEval {
     pub episodes: u64,
     pub attempts: u64,
     pub grasp_success_rate: f64,
+    /// The paper's completion: episodes in which every object was grasped successfully.
     pub completion_rate: f64,
     pub collision_rate: f64,
+    /// Episodes whose workspace ended empty, pushed-out objects included (the looser
+    /// figure earlier evaluations called completion).
+    #[serde(default)]
+    pub cleared_rate: Option<f64>,
+    /// Attempts whose device verdict (object flag) disagreed with the ground truth.
+    #[serde(default)]
+    pub device_truth_disagreements: Option<u64>,
+    /// Gripper closes that timed out.
+    #[serde(default)]
+    pub gripper_close_timeouts: Option<u64>,
+    /// Attempts the controller ran with a fallback candidate (the selected action could not
+    /// be planned; training would have counted it as a failed attempt).
+    #[serde(default)]
+    pub fallback_attempts: Option<u64>,
     /// The paper averages per episode: the mean of each episode's success ratio.
     pub grasp_success_rate_episode_mean: Option<f64>,
     /// Mean of each episode's collision ratio.
     pub collision_rate_episode_mean: Option<f64>,
     /// Faults recorded on attempts, by kind.
-    pub faults: serde_json::Value,
+    pub faults: std::collections::BTreeMap<String, u64>,
     pub wall_s: f64,
     /// The command that produced it.
     pub command: String,
@@ -116,7 +131,11 @@ pub fn eval_with_controller(
         collision_rate: rate("collision_rate")?,
         grasp_success_rate_episode_mean: s["grasp_success_rate_episode_mean"].as_f64(),
         collision_rate_episode_mean: s["collision_rate_episode_mean"].as_f64(),
-        faults: s["faults"].clone(),
+        cleared_rate: s["cleared_rate"].as_f64(),
+        device_truth_disagreements: s["device_truth_disagreements"].as_u64(),
+        gripper_close_timeouts: s["gripper_close_timeouts"].as_u64(),
+        fallback_attempts: s["fallback_attempts"].as_u64(),
+        faults: serde_json::from_value(s["faults"].clone()).unwrap_or_default(),
         wall_s: started.elapsed().as_secs_f64(),
         command: shown,
         report: report_path,
@@ -155,6 +174,21 @@ pub fn markdown(e: &ControllerEval) -> String {
     for (name, success, completion, collision) in PAPER_ROWS {
         md.push_str(&format!("| {name} | {success:.2} | {completion:.2} | {collision:.2} |\n"));
     }
+    md.push_str(
+        "\nCompletion is the paper's: episodes in which every object was grasped successfully \
+         (an object pushed out of the workspace does not count).\n\n",
+    );
+    let opt_pct = |v: Option<f64>| v.map_or("n/a".to_string(), |r| format!("{:.1} %", 100.0 * r));
+    let opt = |v: Option<u64>| v.map_or("n/a".to_string(), |n| n.to_string());
+    md.push_str(&format!(
+        "| also measured | |\n|---|---:|\n| cleared (workspace empty, pushed-out objects included) | {} |\n\
+         | device verdict ≠ ground truth (attempts) | {} |\n| gripper closes that timed out | {} |\n\
+         | attempts run with a fallback candidate | {} |\n",
+        opt_pct(e.cleared_rate),
+        opt(e.device_truth_disagreements),
+        opt(e.gripper_close_timeouts),
+        opt(e.fallback_attempts)
+    ));
     md.push_str(&format!("\nCommand: `{}`\n\nFull controller report: `{}`\n", e.command, e.report.display()));
     md
 }
@@ -240,7 +274,11 @@ mod tests {
             collision_rate: 0.125,
             grasp_success_rate_episode_mean: Some(0.4),
             collision_rate_episode_mean: Some(0.1),
-            faults: serde_json::json!({}),
+            cleared_rate: Some(0.5),
+            device_truth_disagreements: Some(3),
+            gripper_close_timeouts: Some(0),
+            fallback_attempts: None,
+            faults: Default::default(),
             wall_s: 12.0,
             command: "hpsg sim".into(),
             report: "r/report.json".into(),
@@ -250,5 +288,8 @@ mod tests {
         assert!(md.contains("| this model (per-episode mean, as the paper) | 40.0 | 25.0 | 10.0 |"), "{md}");
         assert!(md.contains("| Binary (paper) | 84.90 | 99.00 | 11.94 |"), "{md}");
         assert!(md.contains("seeds 1000..1099"), "{md}");
+        assert!(md.contains("| cleared (workspace empty, pushed-out objects included) | 50.0 % |"), "{md}");
+        assert!(md.contains("| device verdict ≠ ground truth (attempts) | 3 |"), "{md}");
+        assert!(md.contains("| attempts run with a fallback candidate | n/a |"), "{md}");
     }
 }

@@ -6,8 +6,9 @@
 //! ```text
 //! SimEnv::observe (MuJoCo render, registered RGB-D)  → FrameValidator (the frame contract)
 //!   → HeightmapProjector (the calibration)           → heightmap the agent acts on
-//! action (rotation, row, col) → plan_action (target, envelope, IK nearest home)
-//!   → GraspCommand → SimEnv::execute_grasp (hal::devices::run_grasp_primitive on the arm)
+//! action (rotation, row, col) → plan_action (target, IK of every waypoint, envelope)
+//!   → the GraspPlan → SimEnv::execute_grasp (run_grasp_primitive behind the cell's
+//!     GuardedArm: the same plan type and safety layer as the controller's motion thread)
 //!   → ground truth: success, collision during descent, scene change, object distances
 //! ```
 //!
@@ -25,9 +26,10 @@ use std::path::Path;
 
 use hpsg_calib::config::Calibration;
 use hpsg_calib::grasp::{GraspAction, plan_action};
+use hpsg_calib::guard::MotionGuard;
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_calib::projection::HeightmapProjector;
-use hpsg_hal::devices::GraspCommand;
+use hpsg_hal::devices::GraspPrimitiveConfig;
 use hpsg_hal::frame::{FrameLimits, FrameValidator, RgbdFrame, monotonic_now_ns};
 use hpsg_models::select::Action;
 use hpsg_sim::env::{EnvConfig, EpisodeStatus, SimEnv};
@@ -50,6 +52,8 @@ pub struct SimEnvCounters {
 pub struct SimGraspEnv {
     env: SimEnv,
     calibration: Calibration,
+    guard: MotionGuard,
+    primitive: GraspPrimitiveConfig,
     projector: HeightmapProjector,
     validator: FrameValidator,
     frame: Box<RgbdFrame>,
@@ -92,9 +96,13 @@ impl SimGraspEnv {
         // not against a slow renderer, so it is generous here.
         let validator = FrameValidator::new(FrameLimits { max_age_ms: 60_000.0, ..FrameLimits::default() });
         let seen = projector.new_heightmap();
+        let guard = MotionGuard::for_calibration(&calibration);
+        let primitive = env.config().primitive;
         Ok(Self {
             env,
             calibration,
+            guard,
+            primitive,
             projector,
             validator,
             frame: RgbdFrame::new_boxed(),
@@ -175,7 +183,7 @@ impl GraspEnv for SimGraspEnv {
             TrainError::Env(format!("action cell ({}, {}) outside the heightmap", action.row, action.col))
         })?;
         let distance_m = self.nearest_object_m(cx, cy);
-        let plan = match plan_action(&self.calibration, &self.seen, ga, &HOME_JOINTS) {
+        let plan = match plan_action(&self.calibration, &self.seen, ga, &HOME_JOINTS, &self.primitive) {
             Ok(plan) => plan,
             Err(e) => {
                 tracing::debug!(?action, "grasp refused by the planner, not executed: {e}");
@@ -188,10 +196,7 @@ impl GraspEnv for SimGraspEnv {
                 }));
             }
         };
-        let t = plan.target;
-        let command = GraspCommand::new(t.x, t.y, t.z, plan.yaw_rad)
-            .map_err(|e| TrainError::Env(format!("planned grasp is not a valid command: {e}")))?;
-        let attempt = self.env.execute_grasp(&command).map_err(env_err("executing the grasp"))?;
+        let attempt = self.env.execute_grasp(&plan, &self.guard).map_err(env_err("executing the grasp"))?;
         self.counters.executed += 1;
         let record = &attempt.record;
         Ok(self.finish(GraspOutcome {

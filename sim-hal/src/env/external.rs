@@ -51,7 +51,7 @@ impl SimEnv {
                 carried: Vec::new(),
             },
             before: self.cell.objects(),
-            command: command.canonical(),
+            command: *command,
             wall0: Instant::now(),
             t0,
             steps0,
@@ -68,7 +68,15 @@ impl SimEnv {
         attempt.truth.finished();
         // Let released or pushed objects come to rest before judging the scene.
         self.cell.step(150);
-        let report = report.unwrap_or_else(|| GraspReport::not_run(attempt.command));
-        self.judge_attempt(&attempt.before, &attempt.truth.carried, report, attempt.wall0, attempt.t0, attempt.steps0)
+        let report = report.unwrap_or_else(GraspReport::not_run);
+        self.judge_attempt(
+            &attempt.before,
+            &attempt.truth.carried,
+            attempt.command,
+            report,
+            attempt.wall0,
+            attempt.t0,
+            attempt.steps0,
+        )
     }
 }

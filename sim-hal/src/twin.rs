@@ -1,4 +1,5 @@
-//! `hpsg sim serve`: the MuJoCo twin as a device process.
+//! `hpsg-twin`: the MuJoCo twin as a device process (its own binary, so the deploy binary
+//! `hpsg` never links MuJoCo or EGL; `hpsg sim` starts it as a child process).
 //!
 //! Like the real cell, where the camera, the UR controller and the gripper are separate
 //! devices, the twin runs apart from the controller:
@@ -6,11 +7,9 @@
 //! * a **camera thread** renders the top RGB-D camera from the live physics state and
 //!   publishes it on iceoryx2 at a fixed rate (it sees the arm move, as a real camera would);
 //! * the **device link** (TCP, [`hpsg_hal::link`]) serves the arm and the gripper to one
-//!   controller at a time, plus the twin's own requests:
-//!   `sim_reset {seed}` → `{objects}`, `sim_begin_attempt {x,y,z,yaw}`,
-//!   `sim_end_attempt` → ground truth `{success, collision, scene_changed, objects_remaining}`,
-//!   `sim_oracle_grasp` → a scripted grasp from ground-truth poses (or null),
-//!   `sim_front_png {path}` → a front-view picture for humans.
+//!   controller at a time (command channel in the main thread, status channels on their own
+//!   threads), plus the twin's own typed requests ([`TwinRequest`]): reset, begin/end an
+//!   attempt (ground truth), objects remaining, a scripted grasp, a front-view picture.
 //!
 //! Fault injection for hardware-in-the-loop tests (`--inject KIND@ATTEMPT`, repeatable):
 //! `protective-stop@N` latches a protective stop as the N-th attempt (counted over the
@@ -21,12 +20,11 @@
 //! The first line on stdout is `{"listening": "127.0.0.1:PORT", "service": "…"}` so a
 //! parent process (`hpsg sim`, the tests) can connect.
 
-use crate::cell::AttemptTruth;
+use crate::cell::{SimArm, SimGripper};
+use crate::env::{EnvConfig, ExternalAttempt, SimEnv};
 use anyhow::Context;
-use hpsg_hal::devices::{GraspCommand, GraspPhase};
-use hpsg_hal::link::{DeviceServer, bind, serve_connection};
-use hpsg_sim::cell::{SimArm, SimGripper};
-use hpsg_sim::env::{EnvConfig, ExternalAttempt, SimEnv};
+use hpsg_hal::devices::GraspPhase;
+use hpsg_hal::link::{AttemptTruth, DeviceServer, TwinReply, TwinRequest, bind, serve_connection, spawn_acceptor};
 use std::io::Write;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -50,7 +48,8 @@ pub struct ServeOptions {
 }
 
 /// Which device fault an [`Injection`] raises.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, strum::EnumString, strum::Display)]
+#[strum(serialize_all = "kebab-case")]
 pub enum InjectedFault {
     /// The arm latches a protective stop at the start of the descent.
     ProtectiveStop,
@@ -65,17 +64,13 @@ pub struct Injection {
     pub attempt: u32,
 }
 
-/// The command-line names of the injectable faults (parsed and printed from this table).
-const INJECTED_FAULT_NAMES: [(InjectedFault, &str); 2] =
-    [(InjectedFault::ProtectiveStop, "protective-stop"), (InjectedFault::GripperFault, "gripper-fault")];
-
 impl std::str::FromStr for Injection {
     type Err = String;
     /// `protective-stop@3`, `gripper-fault@1`.
     fn from_str(s: &str) -> Result<Self, String> {
         let usage = || format!("'{s}': expected KIND@ATTEMPT with KIND protective-stop or gripper-fault");
         let (kind, attempt) = s.split_once('@').ok_or_else(usage)?;
-        let fault = INJECTED_FAULT_NAMES.iter().find(|(_, n)| *n == kind).map(|(f, _)| *f).ok_or_else(usage)?;
+        let fault: InjectedFault = kind.parse().map_err(|_| usage())?;
         let attempt: u32 = attempt.parse().map_err(|_| usage())?;
         if attempt == 0 {
             return Err(format!("'{s}': attempts count from 1"));
@@ -86,8 +81,7 @@ impl std::str::FromStr for Injection {
 
 impl std::fmt::Display for Injection {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let kind = INJECTED_FAULT_NAMES.iter().find(|(k, _)| *k == self.fault).map_or("?", |(_, n)| *n);
-        write!(f, "{kind}@{}", self.attempt)
+        write!(f, "{}@{}", self.fault, self.attempt)
     }
 }
 
@@ -129,13 +123,13 @@ impl TwinServer {
     }
 }
 
+/// The name the twin gives in the link's handshake.
+pub const DEVICE_NAME: &str = "mujoco-twin";
+
 impl DeviceServer for TwinServer {
     type Arm = SimArm;
     type Gripper = SimGripper;
 
-    fn name(&self) -> String {
-        "mujoco-twin".into()
-    }
     fn arm(&mut self) -> &mut SimArm {
         &mut self.arm
     }
@@ -148,45 +142,40 @@ impl DeviceServer for TwinServer {
         }
         self.maybe_inject(phase);
     }
-    fn handle_extension(&mut self, name: &str, args: serde_json::Value) -> Result<serde_json::Value, String> {
-        match name {
-            "sim_reset" => {
-                let seed = args["seed"].as_u64().ok_or("sim_reset needs {\"seed\": u64}")?;
+    fn twin(&mut self, request: TwinRequest) -> Result<TwinReply, String> {
+        match request {
+            TwinRequest::Reset { seed } => {
                 self.attempt = None;
                 self.env.reset(seed).map_err(|e| format!("reset failed: {e}"))?;
-                Ok(serde_json::json!({ "objects": self.env.objects_remaining() }))
+                Ok(TwinReply::Reset { objects: self.env.objects_remaining() })
             }
-            "sim_begin_attempt" => {
-                let command: GraspCommand = serde_json::from_value(args)
-                    .map_err(|e| format!("sim_begin_attempt needs a grasp command: {e}"))?;
+            TwinRequest::BeginAttempt { command } => {
                 let a =
                     self.env.begin_external_attempt(&command).map_err(|e| format!("cannot start the attempt: {e}"))?;
                 self.attempt = Some(a);
                 self.attempts_begun += 1;
-                Ok(serde_json::Value::Null)
+                Ok(TwinReply::Done)
             }
-            "sim_end_attempt" => {
-                let pending = self.attempt.take().ok_or("no attempt in progress (send sim_begin_attempt first)")?;
+            TwinRequest::EndAttempt => {
+                let pending = self.attempt.take().ok_or("no attempt in progress (begin one first)")?;
                 let a = self
                     .env
                     .end_external_attempt(pending, None)
                     .map_err(|e| format!("cannot judge the attempt: {e}"))?;
-                let truth = AttemptTruth {
+                Ok(TwinReply::Truth(AttemptTruth {
                     success: a.record.success,
                     collision: a.record.collision,
                     scene_changed: a.record.scene_changed.unwrap_or(false),
                     objects_remaining: a.objects_remaining,
-                };
-                serde_json::to_value(truth).map_err(|e| e.to_string())
+                    objects_lost: a.lost.len(),
+                }))
             }
-            "sim_objects_remaining" => Ok(serde_json::json!(self.env.objects_remaining())),
-            "sim_oracle_grasp" => serde_json::to_value(self.env.oracle_grasp()).map_err(|e| e.to_string()),
-            "sim_front_png" => {
-                let path = args["path"].as_str().ok_or("sim_front_png needs {\"path\": string}")?;
-                self.env.save_front_png(std::path::Path::new(path)).map_err(|e| format!("front view: {e}"))?;
-                Ok(serde_json::Value::Null)
+            TwinRequest::ObjectsRemaining => Ok(TwinReply::Objects(self.env.objects_remaining())),
+            TwinRequest::OracleGrasp => Ok(TwinReply::Oracle(self.env.oracle_grasp())),
+            TwinRequest::FrontPng { path } => {
+                self.env.save_front_png(&path).map_err(|e| format!("front view: {e}"))?;
+                Ok(TwinReply::Done)
             }
-            _ => Err(format!("unknown extension request '{name}'")),
         }
     }
 }
@@ -204,7 +193,7 @@ pub fn serve(opts: &ServeOptions) -> anyhow::Result<()> {
     let camera = {
         let cell = cell.clone();
         let stop = Arc::clone(&stop);
-        let config = hpsg_sim::camera::PublisherConfig {
+        let config = crate::camera::PublisherConfig {
             service: opts.service.clone(),
             rate_hz: opts.camera_fps,
             max_frames: opts.camera_frames,
@@ -212,7 +201,7 @@ pub fn serve(opts: &ServeOptions) -> anyhow::Result<()> {
             ..Default::default()
         };
         std::thread::Builder::new().name("sim-camera".into()).spawn(move || {
-            let r = hpsg_sim::camera::run_camera_publisher(&cell, &config, &stop);
+            let r = crate::camera::run_camera_publisher(&cell, &config, &stop);
             match &r {
                 Err(e) => {
                     tracing::error!("sim camera stopped: {e}");
@@ -228,8 +217,17 @@ pub fn serve(opts: &ServeOptions) -> anyhow::Result<()> {
         })?
     };
     let listener = bind(&opts.listen)?;
-    listener.set_nonblocking(true)?;
     let addr = listener.local_addr()?;
+    let (conn_tx, conn_rx) = std::sync::mpsc::channel();
+    let status_cell = cell.clone();
+    let acceptor = spawn_acceptor(
+        listener,
+        DEVICE_NAME.into(),
+        Arc::clone(&stop),
+        move || Box::new((status_cell.arm(), status_cell.gripper())),
+        conn_tx,
+    )
+    .context("starting the device link's acceptor")?;
     {
         let mut out = std::io::stdout().lock();
         writeln!(out, "{}", serde_json::json!({ "listening": addr.to_string(), "service": opts.service }))?;
@@ -246,24 +244,26 @@ pub fn serve(opts: &ServeOptions) -> anyhow::Result<()> {
     };
     let mut served = 0;
     while !stop.load(Ordering::Relaxed) && opts.connections.is_none_or(|n| served < n) {
-        match listener.accept() {
-            Ok((stream, peer)) => {
-                stream.set_nonblocking(false)?;
-                tracing::info!(%peer, "controller connected");
+        match conn_rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(conn) => {
+                tracing::info!("controller connected (command channel)");
                 let stop_flag = Arc::clone(&stop);
-                if let Err(e) = serve_connection(&mut server, stream, Duration::from_millis(100), &|| {
+                if let Err(e) = serve_connection(&mut server, conn, Duration::from_millis(100), &|| {
                     stop_flag.load(Ordering::Relaxed)
                 }) {
                     tracing::warn!("controller link ended: {e}");
                 }
-                tracing::info!(%peer, "controller disconnected");
+                tracing::info!("controller disconnected");
                 served += 1;
             }
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::thread::sleep(Duration::from_millis(20)),
-            Err(e) => return Err(e).context("accepting a controller connection"),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => anyhow::bail!("the device link's acceptor stopped"),
         }
     }
     stop.store(true, Ordering::Relaxed);
+    if acceptor.join().is_err() {
+        tracing::error!("the device link's acceptor panicked");
+    }
     match camera.join() {
         Ok(Ok(stats)) => tracing::info!(frames = stats.frames, "camera thread done"),
         Ok(Err(e)) => return Err(anyhow::anyhow!("sim camera failed: {e}")),
