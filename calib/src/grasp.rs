@@ -61,7 +61,7 @@ pub enum GraspError {
     #[error(transparent)]
     Envelope(#[from] EnvelopeError),
     #[error("grasp at yaw {yaw_deg:.1} deg unreachable: {error}; at yaw + 180 deg: {flipped_error}")]
-    Unreachable { yaw_deg: f64, error: WaypointError, flipped_error: WaypointError },
+    Unreachable { yaw_deg: f64, error: Box<WaypointError>, flipped_error: Box<WaypointError> },
 }
 
 /// Why one yaw's plan failed.
@@ -235,9 +235,11 @@ pub fn plan_grasp(
         }
         (Ok(a), Err(_)) => Ok(a),
         (Err(_), Ok(b)) => Ok(flip(b)),
-        (Err(error), Err(flipped_error)) => {
-            Err(GraspError::Unreachable { yaw_deg: target.pose.yaw.to_degrees(), error, flipped_error })
-        }
+        (Err(error), Err(flipped_error)) => Err(GraspError::Unreachable {
+            yaw_deg: target.pose.yaw.to_degrees(),
+            error: Box::new(error),
+            flipped_error: Box::new(flipped_error),
+        }),
     }
 }
 

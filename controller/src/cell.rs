@@ -491,7 +491,7 @@ impl Supervisor {
         };
         let a = planned.action;
         rec.frame_sequence = Some(planned.frame_sequence);
-        rec.action = Some([a.rotation as f64, a.row as f64, a.col as f64, a.q as f64]);
+        rec.action = Some([a.action.rotation as f64, a.action.row as f64, a.action.col as f64, a.q as f64]);
         rec.selection = Some(match planned.selection.mode {
             hpsg_models::select::SelectionMode::Greedy => "greedy",
             hpsg_models::select::SelectionMode::Explore => "explore",

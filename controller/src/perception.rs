@@ -14,7 +14,7 @@
 use crate::config::StageBudgets;
 use crate::telemetry::{Stage, StageHistograms};
 use hpsg_calib::config::Calibration;
-use hpsg_calib::grasp::{GraspAction, GraspError, GraspPlan, plan_action};
+use hpsg_calib::grasp::{GraspError, GraspPlan, plan_action};
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_calib::projection::HeightmapProjector;
 use hpsg_hal::devices::GraspPrimitiveConfig;
@@ -22,7 +22,7 @@ use hpsg_hal::frame::{FrameLimits, FrameStats, FrameValidator, monotonic_now_ns}
 use hpsg_hal::kinematics::Joints;
 use hpsg_hal::transport::{FrameSubscriber, SubscriberOptions, WaitOutcome};
 use hpsg_models::Pipeline;
-use hpsg_models::select::{Action, ExplorationRule, Explorer, Selection};
+use hpsg_models::select::{ExplorationRule, Explorer, ScoredAction, Selection};
 use std::time::{Duration, Instant};
 
 /// What the supervisor asks for: a grasp planned from a frame captured after
@@ -42,7 +42,7 @@ pub struct PlannedGrasp {
     pub capture_ns: u64,
     pub selection: Selection,
     /// The action actually planned (a later candidate if the selected one was unreachable).
-    pub action: Action,
+    pub action: ScoredAction,
     pub plan: GraspPlan,
     /// Candidates refused before this one (unreachable / outside the envelope).
     pub refused_candidates: u32,
@@ -88,7 +88,7 @@ pub struct Perception {
     primitive: GraspPrimitiveConfig,
     budgets: StageBudgets,
     frame_timeout: Duration,
-    candidates: Vec<Action>,
+    candidates: Vec<ScoredAction>,
     pub histograms: StageHistograms,
     pub counters: PerceptionCounters,
 }
@@ -271,9 +271,8 @@ impl Perception {
         // The selected action first; only if it cannot be executed, the next best distinct
         // candidates (argmax + 3 under the exploration rule), so a single unreachable
         // pixel does not cost an attempt.
-        let plan_one = |action: &Action| {
-            let ga = GraspAction { rotation: action.rotation, row: action.row, col: action.col };
-            plan_action(&self.calibration, &self.heightmap, ga, &req.joints, &self.primitive)
+        let plan_one = |scored: &ScoredAction| {
+            plan_action(&self.calibration, &self.heightmap, scored.action, &req.joints, &self.primitive)
         };
         let mut planned = None;
         let mut last_error = None;
@@ -284,7 +283,7 @@ impl Perception {
                 last_error = Some(e);
                 self.explorer.candidates(q, MAX_CANDIDATES, &mut self.candidates);
                 let mut refused = 1;
-                for action in self.candidates.iter().filter(|a| **a != selection.action) {
+                for action in self.candidates.iter().filter(|a| a.action != selection.action.action) {
                     match plan_one(action) {
                         Ok(plan) => {
                             planned = Some((*action, plan, refused));
@@ -304,7 +303,7 @@ impl Perception {
         let Some((action, plan, refused_candidates)) = planned else {
             // The selected action was tried, so there is an error; the fallback keeps the
             // hot path free of panics even if that ever changes.
-            let error = last_error.unwrap_or(GraspError::InvalidRotation(selection.action.rotation));
+            let error = last_error.unwrap_or(GraspError::InvalidRotation(selection.action.action.rotation));
             return Err(PerceptionFault::Unplannable(error));
         };
         let planned_ns = monotonic_now_ns();

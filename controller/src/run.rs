@@ -153,7 +153,7 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
                 if let (Ok(plan), Some(dir)) = (&result, &pictures) {
                     // Off the timed path: the cycle is over, the plan already made.
                     let path = dir.join(picture_name(plan.frame_sequence));
-                    let action = plan.action;
+                    let action = plan.action.action;
                     if let Err(e) = hpsg_models::overlay::write_overlay_png(
                         &path,
                         p.heightmap(),

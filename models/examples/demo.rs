@@ -51,7 +51,8 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     println!("selection: {}", serde_json::to_string(&selection)?);
     println!("candidates: {}", serde_json::to_string(&cands)?);
     let png = out.join("overlay.png");
-    write_overlay_png(&png, &hm, q, Some(&selection.action), cands.get(1..).unwrap_or(&[]))?;
+    let others: Vec<_> = cands.iter().skip(1).map(|c| c.action).collect();
+    write_overlay_png(&png, &hm, q, Some(&selection.action.action), &others)?;
     println!("overlay: {}", png.display());
     let report = bench(&mut pipeline, &hm, runs, 5)?;
     println!("{}", serde_json::to_string_pretty(&report)?);

@@ -76,5 +76,7 @@ pub mod prelude {
     pub use crate::qmaps::{MASKED, QMaps, QView};
     pub use crate::reference::{ReferenceNetConfig, reference_model_bytes, write_reference_model};
     pub use crate::runtime::RuntimeConfig;
-    pub use crate::select::{Action, ExplorationRule, Explorer, Selection, SelectionMode, argmax, candidates};
+    pub use crate::select::{
+        ExplorationRule, Explorer, GraspAction, ScoredAction, Selection, SelectionMode, argmax, candidates,
+    };
 }

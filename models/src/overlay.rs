@@ -30,7 +30,7 @@ use crate::contract::ROTATIONS;
 use crate::error::ModelError;
 use crate::preprocess::check_heightmap;
 use crate::qmaps::QMaps;
-use crate::select::Action;
+use crate::select::GraspAction;
 
 const GUTTER: usize = 4;
 const COLS: usize = 3;
@@ -92,8 +92,8 @@ impl RgbImage {
 pub fn render_overlay(
     hm: &Heightmap,
     q: &QMaps,
-    chosen: Option<&Action>,
-    others: &[Action],
+    chosen: Option<&GraspAction>,
+    others: &[GraspAction],
     style: &OverlayStyle,
 ) -> Result<RgbImage, ModelError> {
     let s = q.size();
@@ -141,7 +141,7 @@ pub fn render_overlay(
         }
     }
 
-    let mut draw = |a: &Action, color: [u8; 3], highlight: bool| {
+    let mut draw = |a: &GraspAction, color: [u8; 3], highlight: bool| {
         if a.rotation >= ROTATIONS {
             return;
         }
@@ -181,8 +181,8 @@ pub fn write_overlay_png(
     path: &Path,
     hm: &Heightmap,
     q: &QMaps,
-    chosen: Option<&Action>,
-    others: &[Action],
+    chosen: Option<&GraspAction>,
+    others: &[GraspAction],
 ) -> Result<(), ModelError> {
     let img = render_overlay(hm, q, chosen, others, &OverlayStyle::default())?;
     let bytes = encode_png(&img)?;

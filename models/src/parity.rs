@@ -7,7 +7,7 @@ use crate::contract::ModelKind;
 use crate::pipeline::Pipeline;
 use crate::qmaps::MASKED;
 use crate::runtime::RuntimeConfig;
-use crate::select::{Action, ExplorationRule, candidates};
+use crate::select::{ExplorationRule, ScoredAction, candidates};
 use hpsg_calib::heightmap::Heightmap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -40,7 +40,7 @@ pub struct ParityReport {
     /// Range of the Rust Q values (a near-constant map would prove little).
     pub q_range: (f32, f32),
     /// The first 4 preference candidates of both sides (Rust, Python `(rotation, row, col, q)`).
-    pub rust_candidates: Vec<Action>,
+    pub rust_candidates: Vec<ScoredAction>,
     pub python_candidates: Vec<(usize, usize, usize, f32)>,
     /// Python's Q maps, for tie checks.
     pub python_q: Vec<f32>,

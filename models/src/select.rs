@@ -35,16 +35,15 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::qmaps::QView;
+/// The one action type of the cell: yaw bin and heightmap cell, as the planner takes it.
+pub use hpsg_calib::grasp::GraspAction;
 
-/// One grasp action in the heightmap frame.
+/// An action read off the Q maps, with its Q value (serialised flat:
+/// `{"rotation", "row", "col", "q"}`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Action {
-    /// Yaw bin: gripper yaw `rotation * 22.5 deg` (see [`crate::rotation`]).
-    pub rotation: usize,
-    /// Heightmap row (base y).
-    pub row: usize,
-    /// Heightmap column (base x).
-    pub col: usize,
+pub struct ScoredAction {
+    #[serde(flatten)]
+    pub action: GraspAction,
     /// Q value of the action.
     pub q: f32,
 }
@@ -63,7 +62,7 @@ impl ExplorationRule {
     pub const PAPER: ExplorationRule = ExplorationRule { min_cells: 10, min_yaw_deg: 45.0 };
 
     /// Whether `b` counts as a different action from `a` (see the module docs).
-    pub fn distinct(&self, a: &Action, b: &Action, rotations: usize) -> bool {
+    pub fn distinct(&self, a: &GraspAction, b: &GraspAction, rotations: usize) -> bool {
         a.row.abs_diff(b.row) >= self.min_cells
             || a.col.abs_diff(b.col) >= self.min_cells
             || yaw_distance_deg(a.rotation, b.rotation, rotations) >= self.min_yaw_deg - 1e-9
@@ -86,26 +85,26 @@ pub fn yaw_distance_deg(a: usize, b: usize, rotations: usize) -> f64 {
 }
 
 /// The highest-Q unmasked action; `None` if every cell is masked or NaN.
-pub fn argmax(q: QView<'_>) -> Option<Action> {
+pub fn argmax(q: QView<'_>) -> Option<ScoredAction> {
     best_distinct(q, &[], &ExplorationRule::PAPER)
 }
 
 /// The highest-Q unmasked action distinct (under `rule`) from every action in `refs`;
 /// `None` if there is none. With empty `refs` this is [`argmax`].
-pub fn best_distinct(q: QView<'_>, refs: &[Action], rule: &ExplorationRule) -> Option<Action> {
+pub fn best_distinct(q: QView<'_>, refs: &[ScoredAction], rule: &ExplorationRule) -> Option<ScoredAction> {
     let (n_rot, s) = (q.rotations(), q.size());
     let plane = s * s;
-    let mut best: Option<Action> = None;
+    let mut best: Option<ScoredAction> = None;
     let mut best_q = f32::NEG_INFINITY;
     for (rotation, values) in q.data().chunks_exact(plane.max(1)).enumerate().take(n_rot) {
         for (idx, &v) in values.iter().enumerate() {
             // Value test first: it rejects almost every cell, so the rule is rarely checked.
             // `>` is false for NaN and for -inf against the initial -inf: never selected.
             if v > best_q {
-                let cand = Action { rotation, row: idx / s, col: idx % s, q: v };
-                if refs.iter().all(|r| rule.distinct(r, &cand, n_rot)) {
+                let cand = GraspAction { rotation, row: idx / s, col: idx % s };
+                if refs.iter().all(|r| rule.distinct(&r.action, &cand, n_rot)) {
                     best_q = v;
-                    best = Some(cand);
+                    best = Some(ScoredAction { action: cand, q: v });
                 }
             }
         }
@@ -116,7 +115,7 @@ pub fn best_distinct(q: QView<'_>, refs: &[Action], rule: &ExplorationRule) -> O
 /// Fills `out` with up to `k` candidates: the argmax, then each next best action distinct
 /// from all earlier ones (see the module docs). Returns how many were found. `out` is
 /// cleared first; reserve capacity `k` once to keep this allocation-free.
-pub fn candidates(q: QView<'_>, k: usize, rule: &ExplorationRule, out: &mut Vec<Action>) -> usize {
+pub fn candidates(q: QView<'_>, k: usize, rule: &ExplorationRule, out: &mut Vec<ScoredAction>) -> usize {
     out.clear();
     while out.len() < k {
         match best_distinct(q, out, rule) {
@@ -143,9 +142,9 @@ pub enum SelectionMode {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Selection {
     /// The action to execute.
-    pub action: Action,
+    pub action: ScoredAction,
     /// The argmax (equal to `action` unless exploring).
-    pub greedy: Action,
+    pub greedy: ScoredAction,
     /// Why `action` was chosen.
     pub mode: SelectionMode,
 }
@@ -186,7 +185,7 @@ impl Explorer {
     }
 
     /// [`candidates`] with this selector's rule (no randomness involved).
-    pub fn candidates(&self, q: QView<'_>, k: usize, out: &mut Vec<Action>) -> usize {
+    pub fn candidates(&self, q: QView<'_>, k: usize, out: &mut Vec<ScoredAction>) -> usize {
         candidates(q, k, &self.rule, out)
     }
 }
@@ -204,14 +203,14 @@ mod tests {
         d[20] = 1.0;
         d[40] = 1.0;
         let a = argmax(QView::new(8, 4, &d).unwrap()).unwrap();
-        assert_eq!((a.rotation, a.row, a.col, a.q), (1, 1, 0, 1.0));
+        assert_eq!((a.action, a.q), (GraspAction { rotation: 1, row: 1, col: 0 }, 1.0));
     }
 
     #[test]
     fn distinctness_follows_the_paper() {
         let r = ExplorationRule::PAPER;
-        let a = Action { rotation: 0, row: 50, col: 50, q: 0.0 };
-        let at = |rotation, row, col| Action { rotation, row, col, q: 0.0 };
+        let a = GraspAction { rotation: 0, row: 50, col: 50 };
+        let at = |rotation, row, col| GraspAction { rotation, row, col };
         assert!(!r.distinct(&a, &at(0, 59, 59), 8));
         assert!(r.distinct(&a, &at(0, 60, 50), 8));
         assert!(r.distinct(&a, &at(0, 50, 40), 8));

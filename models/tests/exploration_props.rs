@@ -3,7 +3,8 @@
 
 use hpsg_models::qmaps::{MASKED, QView};
 use hpsg_models::select::{
-    Action, ExplorationRule, Explorer, SelectionMode, argmax, best_distinct, candidates, yaw_distance_deg,
+    ExplorationRule, Explorer, GraspAction, ScoredAction, SelectionMode, argmax, best_distinct, candidates,
+    yaw_distance_deg,
 };
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -29,14 +30,17 @@ fn maps(size: usize, seed: u64, levels: u32, mask_pct: u32) -> Vec<f32> {
         .collect()
 }
 
-fn at(size: usize, data: &[f32], idx: usize) -> Action {
+fn at(size: usize, data: &[f32], idx: usize) -> ScoredAction {
     let plane = size * size;
-    Action { rotation: idx / plane, row: (idx % plane) / size, col: idx % size, q: data[idx] }
+    ScoredAction {
+        action: GraspAction { rotation: idx / plane, row: (idx % plane) / size, col: idx % size },
+        q: data[idx],
+    }
 }
 
 /// The rule restated independently: Chebyshev distance >= min_cells, or circular yaw
 /// distance >= min_yaw_deg.
-fn distinct(rule: &ExplorationRule, a: &Action, b: &Action) -> bool {
+fn distinct(rule: &ExplorationRule, a: &GraspAction, b: &GraspAction) -> bool {
     let spatial = a.row.abs_diff(b.row).max(a.col.abs_diff(b.col));
     let bins = (a.rotation as i64 - b.rotation as i64).rem_euclid(R as i64) as usize;
     let yaw = bins.min(R - bins) as f64 * 180.0 / R as f64;
@@ -45,11 +49,11 @@ fn distinct(rule: &ExplorationRule, a: &Action, b: &Action) -> bool {
 
 /// Brute force: first (lowest index) cell with the maximum finite value among those
 /// distinct from all `refs`.
-fn brute_best(size: usize, data: &[f32], refs: &[Action], rule: &ExplorationRule) -> Option<Action> {
-    let mut best: Option<Action> = None;
+fn brute_best(size: usize, data: &[f32], refs: &[ScoredAction], rule: &ExplorationRule) -> Option<ScoredAction> {
+    let mut best: Option<ScoredAction> = None;
     for idx in 0..data.len() {
         let a = at(size, data, idx);
-        if !a.q.is_finite() || !refs.iter().all(|r| distinct(rule, r, &a)) {
+        if !a.q.is_finite() || !refs.iter().all(|r| distinct(rule, &r.action, &a.action)) {
             continue;
         }
         if best.is_none_or(|b| a.q > b.q) {
@@ -87,8 +91,8 @@ proptest! {
         let explore = best_distinct(q, &[greedy], &rule);
         prop_assert_eq!(explore, brute_best(size, &data, &[greedy], &rule));
         if let Some(e) = explore {
-            prop_assert!(distinct(&rule, &greedy, &e));
-            prop_assert!(rule.distinct(&greedy, &e, R));
+            prop_assert!(distinct(&rule, &greedy.action, &e.action));
+            prop_assert!(rule.distinct(&greedy.action, &e.action, R));
             prop_assert!(e.q <= greedy.q);
             prop_assert!(e.q.is_finite());
         }
@@ -100,7 +104,8 @@ proptest! {
     ) {
         let data = maps(size, seed, levels, mask);
         let q = QView::new(R, size, &data).unwrap();
-        let mut out = vec![Action { rotation: 9, row: 9, col: 9, q: 9.0 }]; // stale content must be cleared
+        let stale = ScoredAction { action: GraspAction { rotation: 9, row: 9, col: 9 }, q: 9.0 };
+        let mut out = vec![stale]; // stale content must be cleared
         let n = candidates(q, k, &rule, &mut out);
         prop_assert_eq!(n, out.len());
         prop_assert!(n <= k);
@@ -111,7 +116,7 @@ proptest! {
             // Each is the brute-force best among those distinct from all earlier ones.
             prop_assert_eq!(Some(out[j]), brute_best(size, &data, &out[..j], &rule));
             for i in 0..j {
-                prop_assert!(distinct(&rule, &out[i], &out[j]), "{:?} vs {:?}", out[i], out[j]);
+                prop_assert!(distinct(&rule, &out[i].action, &out[j].action), "{:?} vs {:?}", out[i], out[j]);
                 prop_assert!(out[j].q <= out[i].q);
             }
         }
@@ -125,8 +130,8 @@ proptest! {
     fn distinctness_is_symmetric_and_yaw_is_circular(
         a in (0usize..8, 0usize..224, 0usize..224), b in (0usize..8, 0usize..224, 0usize..224), rule in rule_strategy()
     ) {
-        let x = Action { rotation: a.0, row: a.1, col: a.2, q: 0.0 };
-        let y = Action { rotation: b.0, row: b.1, col: b.2, q: 0.0 };
+        let x = GraspAction { rotation: a.0, row: a.1, col: a.2 };
+        let y = GraspAction { rotation: b.0, row: b.1, col: b.2 };
         prop_assert_eq!(rule.distinct(&x, &y, R), rule.distinct(&y, &x, R));
         prop_assert_eq!(rule.distinct(&x, &y, R), distinct(&rule, &x, &y));
         prop_assert!(!rule.distinct(&x, &x, R));

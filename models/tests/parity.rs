@@ -35,9 +35,10 @@ fn parity_case(cfg: ReferenceNetConfig, seed: u64, hm: &Heightmap, workspace: &[
     assert_eq!(r.rust_candidates.len(), r.python_candidates.len());
     for (a, &(rot, row, col, py_q)) in r.rust_candidates.iter().zip(&r.python_candidates) {
         assert!((a.q - py_q).abs() <= TOLERANCE, "candidate Q {} vs python {py_q}", a.q);
-        if (a.rotation, a.row, a.col) != (rot, row, col) {
+        let g = a.action;
+        if (g.rotation, g.row, g.col) != (rot, row, col) {
             // Only a tie may reorder; later candidates then depend on the tie-break too.
-            let at = r.python_q[(a.rotation * 224 + a.row) * 224 + a.col];
+            let at = r.python_q[(g.rotation * 224 + g.row) * 224 + g.col];
             assert!((at - py_q).abs() <= TOLERANCE, "candidate {a:?} differs from python without a tie");
             break;
         }

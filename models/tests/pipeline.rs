@@ -32,7 +32,7 @@ fn infer_select_and_mask() {
     // The 8 maps differ: rotation matters to the network.
     assert_ne!(q.rotation(0), q.rotation(1));
     let best = argmax(q.view()).unwrap();
-    assert!(hm.valid[best.row * 224 + best.col]);
+    assert!(hm.valid[best.action.row * 224 + best.action.col]);
 
     let mut cands = Vec::with_capacity(4);
     assert_eq!(candidates(q.view(), 4, &ExplorationRule::PAPER, &mut cands), 4);
@@ -58,7 +58,7 @@ fn workspace_mask_excludes_cells() {
     p.set_workspace_mask(&mask).unwrap();
     let q = p.infer(&hm).unwrap();
     let best = argmax(q.view()).unwrap();
-    assert!(best.col >= 112);
+    assert!(best.action.col >= 112);
     assert!(matches!(p.set_workspace_mask(&[true; 10]), Err(ModelError::WorkspaceMask { found: 10, .. })));
 }
 
@@ -102,12 +102,13 @@ fn inspect_overlay_and_bench() {
     let sel = explorer.select(p.qmaps().view(), 0.0).unwrap();
     let mut cands = Vec::new();
     explorer.candidates(p.qmaps().view(), 4, &mut cands);
-    let img = render_overlay(&hm, p.qmaps(), Some(&sel.action), &cands[1..], &OverlayStyle::default()).unwrap();
+    let others: Vec<_> = cands[1..].iter().map(|c| c.action).collect();
+    let img = render_overlay(&hm, p.qmaps(), Some(&sel.action.action), &others, &OverlayStyle::default()).unwrap();
     assert_eq!((img.width, img.height), (3 * 224 + 16, 3 * 224 + 16));
     let png = encode_png(&img).unwrap();
     assert_eq!(&png[1..4], b"PNG");
     let png_path = dir.path().join("overlay.png");
-    write_overlay_png(&png_path, &hm, p.qmaps(), Some(&sel.action), &cands[1..]).unwrap();
+    write_overlay_png(&png_path, &hm, p.qmaps(), Some(&sel.action.action), &others).unwrap();
     assert!(std::fs::metadata(&png_path).unwrap().len() > 1000);
 
     let report = bench(&mut p, &hm, 5, 1).unwrap();

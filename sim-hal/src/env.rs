@@ -274,6 +274,14 @@ impl std::fmt::Debug for SimEnv {
     }
 }
 
+/// Wall clock, simulated time and physics steps when an attempt started.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct AttemptStart {
+    wall: Instant,
+    sim_time_s: f64,
+    physics_steps: u64,
+}
+
 /// Records ground truth at phase boundaries of the primitive.
 struct GroundTruth {
     cell: SimCell,
@@ -514,11 +522,7 @@ impl SimEnv {
         }
         plan.validate()?;
         let command = plan.grasp;
-        let wall0 = Instant::now();
-        let (t0, steps0) = {
-            let w = self.cell.lock();
-            (w.time(), w.steps)
-        };
+        let start = self.attempt_start();
         let before = self.cell.objects();
         let mut arm = GuardedArm::new(self.cell.arm(), *guard);
         let mut gripper = self.cell.gripper();
@@ -535,7 +539,13 @@ impl SimEnv {
         self.recover_home()?;
         // Let released or pushed objects come to rest before judging the scene.
         self.cell.step(150);
-        self.judge_attempt(&before, &truth.carried, command, report, wall0, t0, steps0)
+        self.judge_attempt(&before, &truth.carried, command, report, start)
+    }
+
+    /// Clocks at the start of an attempt.
+    pub(crate) fn attempt_start(&self) -> AttemptStart {
+        let w = self.cell.lock();
+        AttemptStart { wall: Instant::now(), sim_time_s: w.time(), physics_steps: w.steps }
     }
 
     /// Plan `pose` from home with the twin's primitive through `calibration` (the cell's
@@ -555,9 +565,7 @@ impl SimEnv {
         carried_ids: &[usize],
         command: GraspCommand,
         report: hpsg_hal::devices::GraspReport,
-        wall0: Instant,
-        t0: f64,
-        steps0: u64,
+        start: AttemptStart,
     ) -> SimResult<SimAttempt> {
         let (first_contact, collision_contact) = {
             let w = self.cell.lock();
@@ -635,9 +643,9 @@ impl SimEnv {
             collision_contact,
             objects_remaining: remaining,
             episode: e.status,
-            sim_time_s: t1 - t0,
-            wall_time_s: wall0.elapsed().as_secs_f64(),
-            physics_steps: steps1 - steps0,
+            sim_time_s: t1 - start.sim_time_s,
+            wall_time_s: start.wall.elapsed().as_secs_f64(),
+            physics_steps: steps1 - start.physics_steps,
         })
     }
 

@@ -108,9 +108,11 @@ fn run_on_frame(a: RunArgs) -> anyhow::Result<()> {
     let times = p.infer_timed(&hm).context("running the model")?;
     let q = p.qmaps();
     let best = argmax(q.view());
-    let mut others = Vec::with_capacity(4);
-    Explorer::new(0, ExplorationRule::default()).candidates(q.view(), 4, &mut others);
-    write_overlay_png(&a.out, &hm, q, best.as_ref(), &others[1.min(others.len())..])?;
+    let mut scored = Vec::with_capacity(4);
+    Explorer::new(0, ExplorationRule::default()).candidates(q.view(), 4, &mut scored);
+    let others = &scored[1.min(scored.len())..];
+    let positions: Vec<_> = others.iter().map(|c| c.action).collect();
+    write_overlay_png(&a.out, &hm, q, best.as_ref().map(|b| &b.action), &positions)?;
     println!(
         "{}",
         serde_json::json!({

@@ -11,7 +11,7 @@
 //! give the same outcomes for the same seed and action sequence.
 
 use hpsg_calib::heightmap::Heightmap;
-use hpsg_models::select::Action;
+use hpsg_models::select::GraspAction;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -37,7 +37,7 @@ pub trait GraspEnv {
     fn observe(&mut self, hm: &mut Heightmap) -> Result<(), TrainError>;
     /// Executes a grasp at heightmap cell `(row, col)` with yaw bin `rotation`, planned on
     /// the last observation: call [`Self::observe`] before every step.
-    fn step(&mut self, action: &Action) -> Result<StepResult, TrainError>;
+    fn step(&mut self, action: &GraspAction) -> Result<StepResult, TrainError>;
     /// Whether the workspace is empty (the episode "completed", for evaluation).
     fn is_cleared(&self) -> bool;
 }
@@ -163,7 +163,7 @@ impl GraspEnv for SyntheticBlocks {
         self.blocks.is_empty()
     }
 
-    fn step(&mut self, action: &Action) -> Result<StepResult, TrainError> {
+    fn step(&mut self, action: &GraspAction) -> Result<StepResult, TrainError> {
         if action.row >= self.size || action.col >= self.size {
             return Err(TrainError::Env(format!(
                 "action cell ({}, {}) outside the {}x{} heightmap",
@@ -209,8 +209,8 @@ impl GraspEnv for SyntheticBlocks {
 mod tests {
     use super::*;
 
-    fn action(row: usize, col: usize) -> Action {
-        Action { rotation: 0, row, col, q: 0.0 }
+    fn action(row: usize, col: usize) -> GraspAction {
+        GraspAction { rotation: 0, row, col }
     }
 
     #[test]

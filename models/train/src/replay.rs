@@ -11,7 +11,7 @@ use std::io::{Read, Write};
 use std::path::Path;
 
 use hpsg_calib::heightmap::Heightmap;
-use hpsg_models::select::Action;
+use hpsg_models::select::GraspAction;
 use rand::Rng;
 
 use crate::error::TrainError;
@@ -24,7 +24,7 @@ pub struct Transition {
     /// State the action was chosen in.
     pub state: Heightmap,
     /// The executed action (rotation, row, col; `q` is not stored).
-    pub action: Action,
+    pub action: GraspAction,
     /// Reward received.
     pub reward: f32,
     /// State after the action (meaningless when `done`).
@@ -133,7 +133,7 @@ impl ReplayBuffer {
                 let done = r.take(1)?[0] != 0;
                 let state = read_hm(&mut r, size)?;
                 let next_state = read_hm(&mut r, size)?;
-                Some(Transition { state, action: Action { rotation, row, col, q: 0.0 }, reward, next_state, done })
+                Some(Transition { state, action: GraspAction { rotation, row, col }, reward, next_state, done })
             })()
             .ok_or_else(|| bad("truncated transition"))?;
             buf.items.push_back(t);
@@ -193,7 +193,7 @@ mod tests {
         hm.valid[3] = false;
         Transition {
             state: hm.clone(),
-            action: Action { rotation: i % 8, row: i, col: 2, q: 0.0 },
+            action: GraspAction { rotation: i % 8, row: i, col: 2 },
             reward: i as f32,
             next_state: hm,
             done: i.is_multiple_of(2),

@@ -39,7 +39,7 @@ use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_models::contract::Provenance;
-use hpsg_models::select::{Action, SelectionMode};
+use hpsg_models::select::{GraspAction, SelectionMode};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -381,7 +381,7 @@ impl Trainer {
         let mut seen = Heightmap::new(cfg.geometry.heightmap_size);
         for &(rotation, row, col) in &state.episode_actions {
             env.observe(&mut seen)?;
-            env.step(&Action { rotation, row, col, q: 0.0 })?;
+            env.step(&GraspAction { rotation, row, col })?;
         }
         truncate_metrics(&dir.join("metrics.jsonl"), state.step)?;
         truncate_evals(&dir.join("eval.jsonl"), state.step)?;
@@ -453,7 +453,7 @@ impl Trainer {
             let Some(sel) = self.agent.act(&hm, epsilon, mix(self.cfg.seed, step, 0))? else {
                 return Err(TrainError::Env(format!("step {step}: every cell of the heightmap is masked")));
             };
-            let result = self.env.step(&sel.action)?;
+            let result = self.env.step(&sel.action.action)?;
             let reward = self.reward.reward(&result.outcome);
             if result.done {
                 next.clone_from(&hm);
@@ -463,12 +463,12 @@ impl Trainer {
             let env_s = t0.elapsed().as_secs_f64();
             self.replay.push(Transition {
                 state: hm.clone(),
-                action: sel.action,
+                action: sel.action.action,
                 reward,
                 next_state: next.clone(),
                 done: result.done,
             });
-            self.state.episode_actions.push((sel.action.rotation, sel.action.row, sel.action.col));
+            self.state.episode_actions.push((sel.action.action.rotation, sel.action.action.row, sel.action.action.col));
 
             let t1 = Instant::now();
             let lr = self.cfg.lr.lr(self.agent.learn_steps());
@@ -565,7 +565,7 @@ impl Trainer {
             loop {
                 env.observe(&mut hm)?;
                 let Some(sel) = self.agent.act(&hm, 0.0, 0)? else { break };
-                let r = env.step(&sel.action)?;
+                let r = env.step(&sel.action.action)?;
                 episode_attempts += 1;
                 attempts += 1;
                 successes += u64::from(r.outcome.success);

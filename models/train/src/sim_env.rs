@@ -31,7 +31,6 @@ use hpsg_calib::heightmap::Heightmap;
 use hpsg_calib::projection::HeightmapProjector;
 use hpsg_hal::devices::GraspPrimitiveConfig;
 use hpsg_hal::frame::{FrameLimits, FrameValidator, RgbdFrame, monotonic_now_ns};
-use hpsg_models::select::Action;
 use hpsg_sim::env::{EnvConfig, EpisodeStatus, SimEnv};
 use hpsg_sim::{HOME_JOINTS, Scenario};
 
@@ -174,7 +173,7 @@ impl GraspEnv for SimGraspEnv {
         Ok(())
     }
 
-    fn step(&mut self, action: &Action) -> Result<StepResult, TrainError> {
+    fn step(&mut self, action: &GraspAction) -> Result<StepResult, TrainError> {
         if !self.observed {
             return Err(TrainError::Env("step before observe: the action must be planned on a fresh heightmap".into()));
         }

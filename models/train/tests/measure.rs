@@ -27,10 +27,16 @@ fn train_step_and_env_step_times() {
         let t = Instant::now();
         let sel = agent.act(&hm, 0.5, i as u64).unwrap().unwrap();
         act_s.push(t.elapsed().as_secs_f64());
-        let r = env.step(&sel.action).unwrap();
+        let r = env.step(&sel.action.action).unwrap();
         let mut next = Heightmap::new(224);
         env.observe(&mut next).unwrap();
-        replay.push(Transition { state: hm.clone(), action: sel.action, reward: 0.0, next_state: next, done: r.done });
+        replay.push(Transition {
+            state: hm.clone(),
+            action: sel.action.action,
+            reward: 0.0,
+            next_state: next,
+            done: r.done,
+        });
         if r.done {
             env.reset(i as u64 + 10).unwrap();
         }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use hpsg_calib::config::Calibration;
 use hpsg_calib::grasp::yaw_to_rotation;
 use hpsg_calib::heightmap::Heightmap;
-use hpsg_models::select::Action;
+use hpsg_models::select::GraspAction;
 use hpsg_train::env::{EpisodeRules, GraspEnv};
 use hpsg_train::sim_env::SimGraspEnv;
 
@@ -15,10 +15,10 @@ fn calibration_path() -> PathBuf {
 }
 
 /// The heightmap action over the object the twin's scripted oracle would pick.
-fn oracle_action(env: &mut SimGraspEnv, cal: &Calibration) -> Action {
+fn oracle_action(env: &mut SimGraspEnv, cal: &Calibration) -> GraspAction {
     let g = env.sim().oracle_grasp().expect("objects on the table");
     let (row, col) = cal.workspace().cell_of(g.x, g.y).expect("oracle grasp inside the workspace");
-    Action { rotation: yaw_to_rotation(g.yaw), row, col, q: 0.0 }
+    GraspAction { rotation: yaw_to_rotation(g.yaw), row, col }
 }
 
 #[test]
@@ -29,7 +29,7 @@ fn oracle_actions_succeed_refused_actions_change_nothing_and_replays_are_identic
     assert_eq!(env.heightmap_size(), 224);
     env.reset(5).unwrap();
     let mut hm = Heightmap::new(224);
-    assert!(env.step(&Action { rotation: 0, row: 0, col: 0, q: 0.0 }).is_err(), "step needs an observation");
+    assert!(env.step(&GraspAction { rotation: 0, row: 0, col: 0 }).is_err(), "step needs an observation");
 
     let mut outcomes = Vec::new();
     let mut actions = Vec::new();
@@ -48,7 +48,7 @@ fn oracle_actions_succeed_refused_actions_change_nothing_and_replays_are_identic
 
     // An action the planner refuses (there is no rotation bin 9) is not executed.
     env.observe(&mut hm).unwrap();
-    let refused = Action { rotation: 9, row: 10, col: 10, q: 0.0 };
+    let refused = GraspAction { rotation: 9, row: 10, col: 10 };
     let r = env.step(&refused).unwrap();
     assert!(!r.outcome.success && !r.outcome.scene_changed && !r.outcome.collision, "{r:?}");
     assert_eq!(env.counters.refused, 1);

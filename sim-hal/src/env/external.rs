@@ -14,9 +14,7 @@ pub struct ExternalAttempt {
     truth: GroundTruth,
     before: Vec<ObjectState>,
     command: GraspCommand,
-    wall0: Instant,
-    t0: f64,
-    steps0: u64,
+    start: AttemptStart,
 }
 
 impl std::fmt::Debug for ExternalAttempt {
@@ -39,10 +37,6 @@ impl SimEnv {
             return Err(SimError::EpisodeOver(self.episode.status.name()));
         }
         command.validate()?;
-        let (t0, steps0) = {
-            let w = self.cell.lock();
-            (w.time(), w.steps)
-        };
         Ok(ExternalAttempt {
             truth: GroundTruth {
                 cell: self.cell.clone(),
@@ -52,9 +46,7 @@ impl SimEnv {
             },
             before: self.cell.objects(),
             command: *command,
-            wall0: Instant::now(),
-            t0,
-            steps0,
+            start: self.attempt_start(),
         })
     }
 
@@ -69,14 +61,6 @@ impl SimEnv {
         // Let released or pushed objects come to rest before judging the scene.
         self.cell.step(150);
         let report = report.unwrap_or_else(GraspReport::not_run);
-        self.judge_attempt(
-            &attempt.before,
-            &attempt.truth.carried,
-            attempt.command,
-            report,
-            attempt.wall0,
-            attempt.t0,
-            attempt.steps0,
-        )
+        self.judge_attempt(&attempt.before, &attempt.truth.carried, attempt.command, report, attempt.start)
     }
 }
