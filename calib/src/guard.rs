@@ -167,7 +167,8 @@ impl MotionGuard {
         let (p0, p1) = (self.tcp_of(from), self.tcp_of(to));
         let dist = (p1.translation.vector - p0.translation.vector).norm();
         let angle = p0.rotation.angle_to(&p1.rotation);
-        let steps = ((dist / LINEAR_STEP_M).max(angle / LINEAR_STEP_RAD).ceil() as usize).max(1);
+        // (A path of exactly k steps must not become k + 1 by rounding.)
+        let steps = (((dist / LINEAR_STEP_M).max(angle / LINEAR_STEP_RAD) - 1e-9).ceil() as usize).max(1);
         let tcp_from_flange = self.flange_from_tcp.inverse();
         let mut check = PathCheck::EMPTY;
         self.check_pose(&p0, 0, &mut check)?;
@@ -287,5 +288,160 @@ impl<A: Arm> Arm for GuardedArm<A> {
     }
     fn clear_protective_stop(&mut self) -> Result<(), ArmError> {
         self.inner.clear_protective_stop()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::tests::sim;
+    use hpsg_hal::arm::{MotionLimits, MoveEnd};
+    use hpsg_hal::geometry::top_down;
+    use nalgebra::Vector3;
+    use std::f64::consts::PI;
+
+    /// The sim cell's home (cells/sim.toml `[motion]`).
+    const HOME: Joints = [-0.6560, -1.5557, -1.4450, -1.7117, PI / 2.0, 2.4856];
+
+    fn ik(cal: &Calibration, x: f64, y: f64, z: f64, yaw: f64, near: &Joints) -> Joints {
+        let flange = top_down(Vector3::new(x, y, z), yaw) * cal.flange_from_tcp().inverse();
+        cal.robot().ik_nearest(&flange, near).unwrap()
+    }
+
+    /// An arm that moves instantly and logs what it was sent.
+    struct LogArm {
+        joints: Joints,
+        sent: Vec<(MotionKind, Joints)>,
+        stops: u32,
+    }
+
+    impl Arm for LogArm {
+        fn state(&mut self) -> Result<ArmState, ArmError> {
+            Ok(ArmState {
+                joints: self.joints,
+                joint_velocities: [0.0; 6],
+                base_from_flange: Pose::identity(),
+                base_from_tcp: Pose::identity(),
+                external_force_n: 0.0,
+                protective_stop: None,
+            })
+        }
+        fn flange_from_tcp(&self) -> Pose {
+            Pose::identity()
+        }
+        fn clock_s(&mut self) -> f64 {
+            0.0
+        }
+        fn move_joints(&mut self, target: &Joints, _: &MoveOptions) -> Result<MoveReport, ArmError> {
+            self.sent.push((MotionKind::Joint, *target));
+            self.joints = *target;
+            Ok(report(target))
+        }
+        fn move_linear(&mut self, target: &Joints, _: &MoveOptions) -> Result<MoveReport, ArmError> {
+            self.sent.push((MotionKind::Linear, *target));
+            self.joints = *target;
+            Ok(report(target))
+        }
+        fn stop(&mut self) -> Result<(), ArmError> {
+            self.stops += 1;
+            Ok(())
+        }
+        fn protective_stop(&mut self) -> Result<Option<ProtectiveStop>, ArmError> {
+            Ok(None)
+        }
+        fn clear_protective_stop(&mut self) -> Result<(), ArmError> {
+            Ok(())
+        }
+    }
+
+    fn report(q: &Joints) -> MoveReport {
+        MoveReport {
+            end: MoveEnd::Reached,
+            duration_s: 0.0,
+            joints: *q,
+            base_from_tcp: Pose::identity(),
+            max_external_force_n: 0.0,
+        }
+    }
+
+    #[test]
+    fn inside_paths_pass_with_their_samples_and_clearance() {
+        let cal = sim();
+        let g = MotionGuard::for_calibration(&cal);
+        let above = ik(&cal, 0.5, 0.0, 0.15, 0.3, &HOME);
+        let at = ik(&cal, 0.5, 0.0, 0.03, 0.3, &above);
+        let j = g.check_joint_path(&HOME, &above).unwrap();
+        assert_eq!(j.samples as usize, JOINT_PATH_SAMPLES + 2);
+        let l = g.check_linear_path(&above, &at).unwrap();
+        // 12 cm in steps of at most 5 mm, plus the start.
+        assert_eq!(l.samples, 25);
+        assert!(l.min_clearance_m > 0.0 && l.min_clearance_m < 0.03, "{l:?}");
+        let mut sum = PathCheckSum::default();
+        sum.add(j);
+        sum.add(l);
+        assert_eq!(sum.verdict().samples_checked, j.samples + l.samples);
+        assert_eq!(sum.verdict().min_clearance_m, j.min_clearance_m.min(l.min_clearance_m));
+    }
+
+    #[test]
+    fn a_linear_path_below_the_table_is_refused_at_its_first_bad_step() {
+        let cal = sim();
+        let g = MotionGuard::for_calibration(&cal);
+        let above = ik(&cal, 0.5, 0.0, 0.10, 0.0, &HOME);
+        let below = ik(&cal, 0.5, 0.0, -0.02, 0.0, &above);
+        match g.check_linear_path(&above, &below) {
+            Err(PathError::Envelope(e)) => {
+                // 0.10 m → -0.02 m in 5 mm steps: the minimum height is crossed near the end.
+                let step = e.waypoint.unwrap();
+                assert!((17..=24).contains(&step), "{e}");
+            }
+            other => panic!("expected an envelope refusal, got {other:?}"),
+        }
+        // The same two poses as a joint move are refused too (its end is below the table).
+        assert!(matches!(g.check_joint_path(&above, &below), Err(PathError::Envelope(_))));
+    }
+
+    #[test]
+    fn a_linear_path_to_another_ik_branch_is_refused() {
+        let cal = sim();
+        let g = MotionGuard::for_calibration(&cal);
+        let above = ik(&cal, 0.5, 0.0, 0.15, 0.0, &HOME);
+        let at = ik(&cal, 0.5, 0.0, 0.05, 0.0, &above);
+        // The same grasp pose reached with wrist 3 a full turn away: a different joint
+        // vector for the same TCP pose, which a straight line from `above` never reaches.
+        let mut other = at;
+        other[5] += 2.0 * PI;
+        if cal.robot().limits.contains(&other) {
+            assert!(matches!(g.check_linear_path(&above, &other), Err(PathError::WrongBranch { .. })));
+        }
+        // Not finite: refused before anything else.
+        let mut nan = at;
+        nan[2] = f64::NAN;
+        assert!(matches!(g.check_linear_path(&above, &nan), Err(PathError::NotFinite { what: "target" })));
+        assert!(matches!(g.check_joint_path(&nan, &above), Err(PathError::NotFinite { what: "start" })));
+    }
+
+    #[test]
+    fn the_guarded_arm_sends_only_checked_paths_and_logs_everything() {
+        let cal = sim();
+        let g = MotionGuard::for_calibration(&cal);
+        let mut arm = GuardedArm::new(LogArm { joints: HOME, sent: Vec::new(), stops: 0 }, g);
+        let opts = MoveOptions::new(MotionLimits::TRANSIT);
+        let above = ik(&cal, 0.5, 0.0, 0.15, 0.0, &HOME);
+        arm.move_joints(&above, &opts).unwrap();
+        let below = ik(&cal, 0.5, 0.0, -0.02, 0.0, &above);
+        let e = arm.move_linear(&below, &opts).unwrap_err();
+        assert!(matches!(e, ArmError::SafetyRefused { ref reason } if reason.contains("envelope")), "{e}");
+        let at = ik(&cal, 0.5, 0.0, 0.03, 0.0, &above);
+        arm.move_linear(&at, &opts).unwrap();
+        arm.stop().unwrap();
+        assert_eq!(arm.refusals, 1);
+        let kinds: Vec<_> = arm.commands.iter().map(|c| (c.kind, c.accepted)).collect();
+        assert_eq!(kinds, [(MotionKind::Joint, true), (MotionKind::Linear, false), (MotionKind::Linear, true)]);
+        assert_eq!(arm.commands[1].target, below);
+        // The refused motion never reached the arm; the others did, with exactly their joints.
+        let inner = arm.inner_mut();
+        assert_eq!(inner.sent, [(MotionKind::Joint, above), (MotionKind::Linear, at)]);
+        assert_eq!(inner.stops, 1);
     }
 }
