@@ -5,7 +5,6 @@
 
 use criterion::{Criterion, black_box, criterion_group, criterion_main};
 use hpsg_calib::prelude::*;
-use hpsg_hal::arm::MotionLimits;
 use hpsg_hal::geometry::UrPose;
 use hpsg_hal::grasp::GraspPrimitiveConfig;
 use hpsg_hal::kinematics::UrParams;
@@ -31,20 +30,7 @@ fn bench(c: &mut Criterion) {
     heightmap.valid.fill(true);
     heightmap.height.fill(0.03);
     let action = GraspAction { rotation: 5, row: 60, col: 170 };
-    let primitive = GraspPrimitiveConfig {
-        home: HOME,
-        dropoff: UrPose::from_array([0.45, -0.53, 0.22, PI, 0.0, 0.0]),
-        pre_grasp_height_m: 0.12,
-        lift_z_m: 0.25,
-        transit: MotionLimits::TRANSIT,
-        fine: MotionLimits::FINE,
-        lift: MotionLimits::LIFT,
-        descent_stop_force_n: Some(25.0),
-        close_speed: 1.0,
-        close_force: 1.0,
-        open_speed: 1.0,
-        open_force: 0.5,
-    };
+    let primitive = GraspPrimitiveConfig::standard(HOME, UrPose::from_array([0.45, -0.53, 0.22, PI, 0.0, 0.0]));
     // Both yaws, four waypoints each, every segment checked by the guard.
     c.bench_function("grasp/plan_action", |b| {
         b.iter(|| plan_action(&cal, black_box(&heightmap), action, &HOME, &primitive).expect("plan"))

@@ -276,7 +276,6 @@ mod tests {
     use hpsg_hal::kinematics::JointLimits;
     use nalgebra::Vector3;
 
-    use hpsg_hal::arm::MotionLimits;
     use hpsg_hal::geometry::UrPose;
 
     /// The sim cell's home (cells/sim.toml `[motion]`), out of the camera's view.
@@ -284,20 +283,7 @@ mod tests {
 
     /// The sim cell's primitive (cells/sim.toml `[motion]`).
     pub(crate) fn primitive() -> GraspPrimitiveConfig {
-        GraspPrimitiveConfig {
-            home: HOME,
-            dropoff: UrPose::from_array([0.45, -0.53, 0.22, PI, 0.0, 0.0]),
-            pre_grasp_height_m: 0.12,
-            lift_z_m: 0.25,
-            transit: MotionLimits::TRANSIT,
-            fine: MotionLimits::FINE,
-            lift: MotionLimits::LIFT,
-            descent_stop_force_n: Some(25.0),
-            close_speed: 1.0,
-            close_force: 1.0,
-            open_speed: 1.0,
-            open_force: 0.5,
-        }
+        GraspPrimitiveConfig::standard(HOME, UrPose::from_array([0.45, -0.53, 0.22, PI, 0.0, 0.0]))
     }
 
     /// Same arm configuration as HOME (shoulder/elbow/wrist signs): no flip of the arm.

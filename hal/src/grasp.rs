@@ -155,6 +155,26 @@ pub struct GraspPrimitiveConfig {
 }
 
 impl GraspPrimitiveConfig {
+    /// The primitive the twin and the example cell use, for a cell's `home` and
+    /// `dropoff`: 12 cm pre-grasp, lift to z 0.25 m, transit/fine/lift limits, a 25 N
+    /// contact guard on the descent, full-speed full-force close, half-force open.
+    pub fn standard(home: Joints, dropoff: UrPose) -> Self {
+        Self {
+            home,
+            dropoff,
+            pre_grasp_height_m: 0.12,
+            lift_z_m: 0.25,
+            transit: MotionLimits::TRANSIT,
+            fine: MotionLimits::FINE,
+            lift: MotionLimits::LIFT,
+            descent_stop_force_n: Some(25.0),
+            close_speed: 1.0,
+            close_force: 1.0,
+            open_speed: 1.0,
+            open_force: 0.5,
+        }
+    }
+
     /// Checks limits, heights and gripper fractions.
     pub fn validate(&self) -> Result<(), PrimitiveError> {
         self.transit.validate().map_err(PrimitiveError::InvalidConfig)?;

@@ -44,7 +44,7 @@ use hpsg_calib::config::Calibration;
 use hpsg_calib::guard::{GuardedArm, MotionGuard};
 use hpsg_hal::devices::{
     Arm, ArmError, GraspAttemptRecord, GraspCommand, GraspObserver, GraspPhase, GraspPlan, GraspPrimitiveConfig,
-    MotionLimits, MoveOptions, OutcomeSource, run_grasp_primitive,
+    MoveOptions, OutcomeSource, run_grasp_primitive,
 };
 use hpsg_hal::frame::RgbdFrame;
 use hpsg_hal::geometry::{UrPose, top_down};
@@ -151,20 +151,8 @@ pub fn pin_malloc_mmap_threshold() {
 /// The primitive's motion settings in the twin: home out of view, drop-off over the bin.
 pub fn default_primitive(cell: &CellConfig) -> GraspPrimitiveConfig {
     let b = &cell.scene.dropoff;
-    GraspPrimitiveConfig {
-        home: cell.home,
-        dropoff: UrPose::from_isometry(&top_down(Vector3::new(b.centre_m[0], b.centre_m[1], 0.22), 0.0)),
-        pre_grasp_height_m: 0.12,
-        lift_z_m: 0.25,
-        transit: MotionLimits::TRANSIT,
-        fine: MotionLimits::FINE,
-        lift: MotionLimits::LIFT,
-        descent_stop_force_n: Some(25.0),
-        close_speed: 1.0,
-        close_force: 1.0,
-        open_speed: 1.0,
-        open_force: 0.5,
-    }
+    let dropoff = UrPose::from_isometry(&top_down(Vector3::new(b.centre_m[0], b.centre_m[1], 0.22), 0.0));
+    GraspPrimitiveConfig::standard(cell.home, dropoff)
 }
 
 impl Default for EnvConfig {
