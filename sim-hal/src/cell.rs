@@ -31,6 +31,7 @@ use crate::motion::{Trapezoid, slowest};
 use crate::objects::ObjectSpec;
 use crate::scene::SceneConfig;
 use crate::world::{World, WorldState};
+pub use crate::world::{FingerContact, FingerSide, FingerTruth};
 use hpsg_hal::devices::{
     ActivationStatus, Arm, ArmError, ArmState, Gripper, GripperCommand, GripperError, GripperFault, GripperStatus,
     MoveEnd, MoveOptions, MoveReport, ObjectDetection, PathKind, ProtectiveStop, ProtectiveStopCause,
@@ -616,6 +617,14 @@ fn gripper_status(w: &World) -> GripperStatus {
         fault: w.gripper.fault,
         requested_position: w.gripper.requested,
         position: (q / crate::world::FINGER_CLOSED_RAD).clamp(0.0, 1.0),
+    }
+}
+
+impl SimGripper {
+    /// The fingers' simulator ground truth (angles, contacts and their forces): for
+    /// diagnostics and tests only, never part of what the device reports.
+    pub fn finger_truth(&self) -> FingerTruth {
+        self.cell.lock().finger_truth()
     }
 }
 

@@ -47,6 +47,7 @@ pub(crate) struct Ids {
     pub mocap: Option<MocapIds>,
     pub finger_qpos: usize,
     pub finger_dof: usize,
+    pub right_finger_qpos: usize,
     pub gripper_act: usize,
     pub flange_body: usize,
     pub tcp_site: usize,
@@ -57,6 +58,8 @@ pub(crate) struct Ids {
     pub robot_geom: Vec<bool>,
     /// Per geom: part of the gripper.
     pub gripper_geom: Vec<bool>,
+    /// Per geom: part of the left (`finger_joint`) or right (mirrored) finger linkage.
+    pub finger_side: Vec<Option<FingerSide>>,
     /// Per geom: index of the object it belongs to.
     pub geom_object: Vec<Option<usize>>,
     pub objects: Vec<ObjectIds>,
@@ -131,6 +134,15 @@ impl Ids {
         let ngeom = geom_body.len();
         let robot_geom: Vec<bool> = (0..ngeom).map(|g| in_subtree(geom_body[g] as usize, base)).collect();
         let gripper_geom: Vec<bool> = (0..ngeom).map(|g| in_subtree(geom_body[g] as usize, adapter)).collect();
+        let sides = [
+            (body("left_outer_knuckle")?, FingerSide::Left),
+            (body("left_inner_knuckle")?, FingerSide::Left),
+            (body("right_outer_knuckle")?, FingerSide::Right),
+            (body("right_inner_knuckle")?, FingerSide::Right),
+        ];
+        let finger_side: Vec<Option<FingerSide>> = (0..ngeom)
+            .map(|g| sides.iter().find(|(root, _)| in_subtree(geom_body[g] as usize, *root)).map(|&(_, side)| side))
+            .collect();
         let mut object_ids = Vec::with_capacity(objects.len());
         let mut geom_object = vec![None; ngeom];
         for (i, o) in objects.iter().enumerate() {
@@ -148,6 +160,7 @@ impl Ids {
             mocap,
             finger_qpos: model.jnt_qposadr()[finger] as usize,
             finger_dof: model.jnt_dofadr()[finger] as usize,
+            right_finger_qpos: model.jnt_qposadr()[joint("right_outer_knuckle_joint")?] as usize,
             gripper_act: lookup(model, MjtObjBase::mjOBJ_ACTUATOR, "actuator", "gripper")?,
             flange_body: body("right_hand")?,
             tcp_site: lookup(model, MjtObjBase::mjOBJ_SITE, "site", "tcp")?,
@@ -156,6 +169,7 @@ impl Ids {
             table_geom: lookup(model, MjtObjBase::mjOBJ_GEOM, "geom", "table")?,
             robot_geom,
             gripper_geom,
+            finger_side,
             geom_object,
             objects: object_ids,
         })
@@ -231,6 +245,42 @@ pub struct ContactEvent {
     pub tcp_z_m: f64,
     /// Simulation time (s).
     pub time_s: f64,
+}
+
+/// Which finger linkage of the 2F-85 a geom belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FingerSide {
+    /// The `finger_joint` side (the driven joint the twin measures).
+    Left,
+    /// The mirrored side (follows `finger_joint` through an equality constraint).
+    Right,
+}
+
+/// One contact between a finger and something outside the robot (simulator ground truth).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FingerContact {
+    pub side: FingerSide,
+    /// `"table"`, an object's name, or another geom's name.
+    pub with: String,
+    /// Normal force of the contact (N).
+    pub normal_force_n: f64,
+}
+
+/// What the simulator knows about the fingers: diagnostics and tests only. The device
+/// side ([`hpsg_hal::devices::GripperStatus`]) reports only what a real 2F-85 senses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FingerTruth {
+    /// `finger_joint` angle (rad, 0 open .. 0.8 closed) and velocity (rad/s).
+    pub finger_rad: f64,
+    pub finger_rad_s: f64,
+    /// The mirrored right driver's angle (rad).
+    pub right_finger_rad: f64,
+    /// The motion's target and the ramped set-point (rad).
+    pub target_rad: f64,
+    pub setpoint_rad: f64,
+    /// Finger contacts with anything that is not the robot.
+    pub contacts: Vec<FingerContact>,
 }
 
 /// Ground-truth bookkeeping of the grasp primitive.
@@ -563,13 +613,7 @@ impl World {
         }
         self.last_forces = StepForces { external_n: net.norm() };
         if let Some(other) = touched {
-            let with = if other == self.ids.table_geom {
-                "table".to_string()
-            } else if let Some(o) = self.ids.geom_object[other] {
-                self.objects[o].name.clone()
-            } else {
-                self.model.id_to_name(MjtObjBase::mjOBJ_GEOM, other).unwrap_or("geom").to_string()
-            };
+            let with = self.geom_label(other);
             let tcp_z = self.tcp_pose().translation.z;
             let event = ContactEvent { with, tcp_z_m: tcp_z, time_s: self.data.time() };
             if self.monitor.first_descent_contact.is_none() {
@@ -579,6 +623,48 @@ impl World {
             if tcp_z > self.monitor.descent_target_z + 0.003 {
                 self.monitor.descent_collision = Some(event);
             }
+        }
+    }
+
+    /// `"table"`, the object's name, or the geom's own name.
+    fn geom_label(&self, geom: usize) -> String {
+        if geom == self.ids.table_geom {
+            "table".to_string()
+        } else if let Some(o) = self.ids.geom_object[geom] {
+            self.objects[o].name.clone()
+        } else {
+            self.model.id_to_name(MjtObjBase::mjOBJ_GEOM, geom).unwrap_or("geom").to_string()
+        }
+    }
+
+    /// The fingers' ground truth (see [`FingerTruth`]), from the last step's contacts.
+    pub fn finger_truth(&self) -> FingerTruth {
+        let (q, qd) = self.finger();
+        let mut contacts = Vec::new();
+        for i in 0..self.data.contact().len() {
+            let (g1, g2, exclude) = {
+                let c = &self.data.contact()[i];
+                (c.geom1, c.geom2, c.exclude)
+            };
+            if g1 < 0 || g2 < 0 || exclude != 0 {
+                continue;
+            }
+            let (g1, g2) = (g1 as usize, g2 as usize);
+            let (finger, other) = match (self.ids.finger_side[g1], self.ids.finger_side[g2]) {
+                (Some(side), None) if !self.ids.robot_geom[g2] => (side, g2),
+                (None, Some(side)) if !self.ids.robot_geom[g1] => (side, g1),
+                _ => continue,
+            };
+            let normal_force_n = self.data.contact_force(i)[0];
+            contacts.push(FingerContact { side: finger, with: self.geom_label(other), normal_force_n });
+        }
+        FingerTruth {
+            finger_rad: q,
+            finger_rad_s: qd,
+            right_finger_rad: self.data.qpos()[self.ids.right_finger_qpos],
+            target_rad: self.gripper.target,
+            setpoint_rad: self.gripper.setpoint,
+            contacts,
         }
     }
 
