@@ -30,8 +30,8 @@ use crate::error::{SimError, SimResult};
 use crate::motion::{Trapezoid, slowest};
 use crate::objects::ObjectSpec;
 use crate::scene::SceneConfig;
-use crate::world::{World, WorldState};
 pub use crate::world::{FingerContact, FingerSide, FingerTruth};
+use crate::world::{World, WorldState};
 use hpsg_hal::devices::{
     ActivationStatus, Arm, ArmError, ArmState, Gripper, GripperCommand, GripperError, GripperFault, GripperStatus,
     MoveEnd, MoveOptions, MoveReport, ObjectDetection, PathKind, ProtectiveStop, ProtectiveStopCause,

@@ -31,10 +31,20 @@ const FINGER_SPEED_MAX: f64 = FINGER_CLOSED_RAD * 150.0 / 85.0;
 const FINGER_TORQUE_MIN: f64 = 1.0;
 /// "At the requested position" tolerance (rad, ~1.5 % of the stroke).
 const FINGER_AT_TOL: f64 = 0.012;
-/// The fingers count as stopped below this speed (rad/s) ...
-const FINGER_STALL_SPEED: f64 = 0.03;
-/// ... for this long (s) while short of the set-point: contact.
-const FINGER_STALL_TIME: f64 = 0.04;
+/// The fingers count as stopped when, over the last [`FINGER_STALL_WINDOW`] steps (40 ms at
+/// 2 ms), they made less than this progress towards the target (rad, ~0.4 mm of stroke;
+/// i.e. slower than ~0.1 rad/s, half the 2F-85's slowest speed). Net progress over a
+/// window, not the instantaneous speed: fingers pressed on an object or the table chatter
+/// at a few hundredths of a rad/s, and a speed threshold then never holds long enough.
+const FINGER_STALL_PROGRESS_RAD: f64 = 0.004;
+/// Length of the stop-detection window (physics steps).
+pub(crate) const FINGER_STALL_WINDOW: usize = 20;
+/// Fraction of the force limit the servo must exert before a stop counts as a contact.
+const FINGER_PUSH_FRACTION: f64 = 0.25;
+/// Once stopped on an object, the fingers must travel this far on towards the target
+/// (rad, ~3 mm of stroke) before the flag says "moving" again: the object slipped or was
+/// lost. A jolt of the arm shakes the fingers, it does not move them on.
+const FINGER_SLIP_TRAVEL_RAD: f64 = 0.03;
 /// Activation takes this long in the twin (the real gripper opens and closes once).
 const ACTIVATION_TIME_S: f64 = 0.3;
 
@@ -197,9 +207,14 @@ pub(crate) struct GripperServo {
     pub speed_rad_s: f64,
     pub max_torque: f64,
     pub object: ObjectDetection,
-    /// Direction of the current motion (true: closing).
-    pub closing: bool,
-    pub stalled_for: f64,
+    /// Measured `finger_joint` angle of the last [`FINGER_STALL_WINDOW`] steps (a ring,
+    /// `history_len` of them valid, the oldest at `history_head`): what the gripper's own
+    /// encoder gives it.
+    pub history: [f64; FINGER_STALL_WINDOW],
+    pub history_len: usize,
+    pub history_head: usize,
+    /// Where the fingers stopped when they reported a contact (rad).
+    pub contact_rad: f64,
     /// `gFLT`. A fault (only ever injected: the twin has no over-current or supply model)
     /// holds the fingers and refuses actions until the gripper is re-activated.
     pub fault: GripperFault,
@@ -216,8 +231,10 @@ impl GripperServo {
             speed_rad_s: FINGER_SPEED_MAX,
             max_torque: GRIPPER_MAX_TORQUE,
             object: ObjectDetection::AtPosition,
-            closing: false,
-            stalled_for: 0.0,
+            history: [0.0; FINGER_STALL_WINDOW],
+            history_len: 0,
+            history_head: 0,
+            contact_rad: 0.0,
             fault: GripperFault::None,
         }
     }
@@ -230,9 +247,74 @@ impl GripperServo {
         self.max_torque = FINGER_TORQUE_MIN + force * (GRIPPER_MAX_TORQUE - FINGER_TORQUE_MIN);
         // Start the ramp from where the fingers are, not from an old set-point.
         self.setpoint = q;
-        self.closing = self.target > q;
         self.object = ObjectDetection::Moving;
-        self.stalled_for = 0.0;
+        self.history_len = 0;
+    }
+
+    /// Record this step's finger angle; returns the angle [`FINGER_STALL_WINDOW`] steps ago
+    /// once the window is full.
+    fn push_history(&mut self, q: f64) -> Option<f64> {
+        let n = FINGER_STALL_WINDOW;
+        if self.history_len < n {
+            self.history[(self.history_head + self.history_len) % n] = q;
+            self.history_len += 1;
+            return None;
+        }
+        let oldest = self.history[self.history_head];
+        self.history[self.history_head] = q;
+        self.history_head = (self.history_head + 1) % n;
+        Some(oldest)
+    }
+
+    /// The 2F-85's `gOBJ` logic, after a physics step that left the fingers at `q_rad`
+    /// moving at `qd_rad_s`. Only what the gripper senses goes in: its finger position and
+    /// motion against its own set-point (the real one infers contact from the motor
+    /// current and the fingers not advancing); never the simulator's contacts.
+    ///
+    /// Every motion ends in 1, 2 or 3: at the requested position, or stopped short of it
+    /// (no progress over the window, the ramp done or running ahead) — a contact in the
+    /// direction of the target.
+    pub fn update_object_flag(&mut self, q_rad: f64, qd_rad_s: f64) {
+        let q = q_rad;
+        let at_target = (q - self.target).abs() < FINGER_AT_TOL;
+        let ramp_done = (self.setpoint - self.target).abs() < 1e-9;
+        // +1 while the target lies in the closing direction.
+        let towards = if self.target >= q { 1.0 } else { -1.0 };
+        let window_start = self.push_history(q);
+        let stopped = window_start.is_some_and(|q0| towards * (q - q0) < FINGER_STALL_PROGRESS_RAD);
+        match self.object {
+            ObjectDetection::Moving => {
+                if at_target && ramp_done && (qd_rad_s.abs() < 0.2 || stopped) {
+                    self.object = ObjectDetection::AtPosition;
+                } else if stopped && !at_target {
+                    // The servo pushes: the ramp is done, or its set-point runs so far ahead
+                    // that the motor works at a quarter of the force limit or more (at the
+                    // start of a motion the fingers lag a little behind a set-point that
+                    // has barely moved; that is not a stop).
+                    let lead = towards * (self.setpoint - q);
+                    let pushing =
+                        ramp_done || lead >= (FINGER_PUSH_FRACTION * self.max_torque / GRIPPER_KP).max(FINGER_AT_TOL);
+                    if pushing {
+                        self.object = if towards > 0.0 {
+                            ObjectDetection::ContactClosing
+                        } else {
+                            ObjectDetection::ContactOpening
+                        };
+                        self.contact_rad = q;
+                    }
+                }
+            }
+            ObjectDetection::ContactClosing | ObjectDetection::ContactOpening => {
+                // A held object that slips out lets the fingers run on to the target.
+                if at_target {
+                    self.object = ObjectDetection::AtPosition;
+                } else if towards * (q - self.contact_rad) > FINGER_SLIP_TRAVEL_RAD {
+                    self.object = ObjectDetection::Moving;
+                    self.history_len = 0;
+                }
+            }
+            ObjectDetection::AtPosition => {}
+        }
     }
 }
 
@@ -543,38 +625,11 @@ impl World {
         self.data.ctrl_mut()[self.ids.gripper_act] = ctrl;
     }
 
-    /// The 2F-85's `gOBJ` logic from the finger motion.
+    /// The 2F-85's `gOBJ` logic from the finger motion (see
+    /// [`GripperServo::update_object_flag`]).
     fn gripper_status_update(&mut self) {
         let (q, qd) = self.finger();
-        let dt = self.dt;
-        let g = &mut self.gripper;
-        let at_target = (q - g.target).abs() < FINGER_AT_TOL;
-        let ramp_done = (g.setpoint - g.target).abs() < 1e-9;
-        match g.object {
-            ObjectDetection::Moving => {
-                if at_target && ramp_done && qd.abs() < 0.2 {
-                    g.object = ObjectDetection::AtPosition;
-                } else if qd.abs() < FINGER_STALL_SPEED && (g.setpoint - q).abs() > FINGER_AT_TOL {
-                    g.stalled_for += dt;
-                    if g.stalled_for >= FINGER_STALL_TIME {
-                        g.object =
-                            if g.closing { ObjectDetection::ContactClosing } else { ObjectDetection::ContactOpening };
-                    }
-                } else {
-                    g.stalled_for = 0.0;
-                }
-            }
-            ObjectDetection::ContactClosing | ObjectDetection::ContactOpening => {
-                // A held object that slips out lets the fingers run on to the target.
-                if at_target {
-                    g.object = ObjectDetection::AtPosition;
-                } else if qd.abs() > 0.3 {
-                    g.object = ObjectDetection::Moving;
-                    g.stalled_for = 0.0;
-                }
-            }
-            ObjectDetection::AtPosition => {}
-        }
+        self.gripper.update_object_flag(q, qd);
     }
 
     /// Net external force on the robot, and gripper contacts for the collision monitor.
@@ -724,5 +779,125 @@ impl World {
         // set_state leaves derived quantities (xpos, contacts) stale until forward().
         self.data.forward();
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::TIMESTEP_S;
+
+    /// One step of the servo's set-point ramp (as `World::gripper_control`) with the fingers
+    /// measured at `q` moving at `qd`.
+    fn step(g: &mut GripperServo, q: f64, qd: f64) {
+        let ramp = g.speed_rad_s * TIMESTEP_S;
+        g.setpoint += (g.target - g.setpoint).clamp(-ramp, ramp);
+        g.update_object_flag(q, qd);
+    }
+
+    /// A full-speed, full-force close from `q0`.
+    fn closing_from(q0: f64) -> GripperServo {
+        let mut g = GripperServo::new();
+        g.command(1.0, 1.0, 1.0, q0);
+        g
+    }
+
+    /// Fingers following the ramp until `stop` (rad), then chattering there with
+    /// `amplitude` (rad) at 30 Hz; returns the time (s) at which the flag left "moving".
+    fn stop_and_chatter(stop: f64, amplitude: f64, steps: usize) -> (GripperServo, Option<f64>) {
+        let mut g = closing_from(0.0);
+        let w = 2.0 * std::f64::consts::PI * 30.0;
+        for i in 0..steps {
+            let t = i as f64 * TIMESTEP_S;
+            let free = g.setpoint.min(stop);
+            let (q, qd) = if free < stop {
+                (free, g.speed_rad_s)
+            } else {
+                (stop + amplitude * (w * t).sin(), amplitude * w * (w * t).cos())
+            };
+            step(&mut g, q, qd);
+            if g.object != ObjectDetection::Moving {
+                return (g, Some(t));
+            }
+        }
+        (g, None)
+    }
+
+    #[test]
+    fn fingers_chattering_on_an_object_report_contact_within_tens_of_ms() {
+        // 0.6 mrad at 30 Hz: up to 0.11 rad/s, as measured on a block pressed on the table.
+        let (g, t) = stop_and_chatter(0.45, 0.0006, 3000);
+        let t = t.expect("the stop is reported");
+        assert_eq!(g.object, ObjectDetection::ContactClosing);
+        // The fingers reach 0.45 rad after 0.32 s at full speed; the servo's set-point is a
+        // quarter of the force limit ahead 0.09 s later.
+        assert!(t < 0.32 + 0.15, "reported at {t} s");
+        assert!((g.contact_rad - 0.45).abs() < 0.001);
+    }
+
+    #[test]
+    fn a_free_close_ends_at_the_requested_position() {
+        let (g, t) = stop_and_chatter(FINGER_CLOSED_RAD, 0.0, 3000);
+        assert_eq!(g.object, ObjectDetection::AtPosition, "{t:?}");
+    }
+
+    #[test]
+    fn fingers_slow_to_start_are_not_a_contact() {
+        // The soft servo needs a moment to get the fingers going: no progress in the first
+        // 60 ms is not a stop while the set-point has barely moved.
+        let mut g = closing_from(0.0);
+        for i in 0..2000 {
+            let q = if i < 30 { 0.0 } else { g.setpoint };
+            step(&mut g, q, 0.0);
+            assert_ne!(g.object, ObjectDetection::ContactClosing, "step {i}");
+        }
+        assert_eq!(g.object, ObjectDetection::AtPosition);
+    }
+
+    #[test]
+    fn slow_fingers_are_moving_not_stalled() {
+        // The slowest speed: the fingers track the ramp and never count as stopped.
+        let mut g = GripperServo::new();
+        g.command(1.0, 0.0, 1.0, 0.0);
+        let mut q = 0.0;
+        for _ in 0..((FINGER_CLOSED_RAD / FINGER_SPEED_MIN / TIMESTEP_S) as usize + 100) {
+            q = g.setpoint;
+            step(&mut g, q, FINGER_SPEED_MIN);
+            if g.object != ObjectDetection::Moving {
+                break;
+            }
+        }
+        assert_eq!(g.object, ObjectDetection::AtPosition, "stopped at {q}");
+    }
+
+    #[test]
+    fn a_jolt_of_a_held_object_keeps_the_flag_and_a_slip_clears_it() {
+        let (mut g, _) = stop_and_chatter(0.45, 0.0006, 3000);
+        assert_eq!(g.object, ObjectDetection::ContactClosing);
+        // The arm jolts: the fingers swing 10 mrad at up to 1 rad/s and settle again.
+        for i in 0..50 {
+            let phase = i as f64 / 50.0 * std::f64::consts::PI;
+            step(&mut g, 0.45 + 0.01 * phase.sin(), 1.0 * phase.cos());
+            assert_eq!(g.object, ObjectDetection::ContactClosing, "step {i}");
+        }
+        // The block slips out: the fingers run on to the target.
+        let mut q = 0.45;
+        for _ in 0..1000 {
+            let v = g.speed_rad_s;
+            q = (q + v * TIMESTEP_S).min(FINGER_CLOSED_RAD);
+            step(&mut g, q, v);
+        }
+        assert_eq!(g.object, ObjectDetection::AtPosition);
+    }
+
+    #[test]
+    fn a_blocked_opening_reports_contact_while_opening() {
+        let mut g = GripperServo::new();
+        g.command(0.0, 1.0, 0.5, 0.6);
+        for _ in 0..200 {
+            let q = g.setpoint.max(0.3);
+            step(&mut g, q, 0.0);
+        }
+        assert_eq!(g.object, ObjectDetection::ContactOpening);
     }
 }
