@@ -141,12 +141,8 @@ impl GraspObserver for Recorder {
 fn print_probes(probes: &[Probe]) {
     for p in probes {
         let (flag, pos) = p.status.map(|s| (format!("{:?}", s.object), s.position)).unwrap_or(("?".into(), 0.0));
-        let contacts: Vec<String> = p
-            .fingers
-            .contacts
-            .iter()
-            .map(|c| format!("{:?}-{} {:.1} N", c.side, c.with, c.normal_force_n))
-            .collect();
+        let contacts: Vec<String> =
+            p.fingers.contacts.iter().map(|c| format!("{:?}-{} {:.1} N", c.side, c.with, c.normal_force_n)).collect();
         let z: Vec<String> = p.objects_z_m.iter().map(|(n, z)| format!("{n} {z:.3}")).collect();
         println!(
             "    {:<8} t {:>7.3} flag {:<15} pos {:.3} q {:.3} qd {:>+7.3} right {:.3} set {:.3}/{:.3} contacts [{}] z [{}]",
@@ -182,7 +178,14 @@ struct Counts {
 }
 
 /// Run `cmd` from `snap`; count it and explain anomalies.
-fn audit_one(env: &mut SimEnv, snap: &EnvSnapshot, cmd: &GraspCommand, label: &str, counts: &mut Counts, quiet: bool) -> Result<(), SimError> {
+fn audit_one(
+    env: &mut SimEnv,
+    snap: &EnvSnapshot,
+    cmd: &GraspCommand,
+    label: &str,
+    counts: &mut Counts,
+    quiet: bool,
+) -> Result<(), SimError> {
     env.restore(snap)?;
     let a = env.execute_grasp(cmd)?;
     let r = &a.record;
@@ -204,6 +207,16 @@ fn audit_one(env: &mut SimEnv, snap: &EnvSnapshot, cmd: &GraspCommand, label: &s
         counts.device_no_truth_yes += 1;
     }
     let slow = close_s > SLOW_CLOSE_S;
+    if std::env::args().any(|a| a == "--all") {
+        println!(
+            "ATTEMPT {label} truth {} device {} close {close_s:.2} s flags {}{}{}",
+            r.success as u8,
+            r.report.device_success() as u8,
+            r.report.object_detected_after_close as u8,
+            r.report.object_detected_after_lift as u8,
+            r.report.object_held_at_dropoff as u8
+        );
+    }
     if !(disagree || fault.is_some() || slow) {
         return Ok(());
     }
