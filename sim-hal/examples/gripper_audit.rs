@@ -72,9 +72,12 @@ fn policy_like(env: &SimEnv, rng: &mut ChaCha8Rng) -> Option<GraspCommand> {
     })
 }
 
+/// A hand-made scene: objects, their poses (position, quaternion w x y z), grasps to try.
+type Scene = (Vec<ObjectSpec>, Vec<([f64; 3], [f64; 4])>, Vec<GraspCommand>);
+
 /// Scene `i` of the two-touching-blocks set and its three grasps: across both blocks at
 /// the seam, along the seam, and on one block next to the seam.
-fn touching_pair(i: u64) -> (Vec<ObjectSpec>, Vec<([f64; 3], [f64; 4])>, Vec<GraspCommand>) {
+fn touching_pair(i: u64) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(1_000 + i);
     let brick = rng.gen_bool(0.5);
     let size = |rng: &mut ChaCha8Rng| {
@@ -249,7 +252,7 @@ fn audit_one(
     env.restore(snap)?;
     let cell = env.cell().clone();
     let mut rec = Recorder { cell: cell.clone(), probes: Vec::new() };
-    let primitive = env.config().primitive.clone();
+    let primitive = env.config().primitive;
     let replay = run_grasp_primitive(&mut cell.arm(), &mut cell.gripper(), cmd, &primitive, &mut rec)
         .map_err(|e| SimError::InvalidConfig(format!("replay refused: {e}")))?;
     if replay != r.report {
