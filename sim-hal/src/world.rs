@@ -41,10 +41,6 @@ const FINGER_STALL_PROGRESS_RAD: f64 = 0.004;
 pub(crate) const FINGER_STALL_WINDOW: usize = 20;
 /// Fraction of the force limit the servo must exert before a stop counts as a contact.
 const FINGER_PUSH_FRACTION: f64 = 0.25;
-/// Once stopped on an object, the fingers must travel this far on towards the target
-/// (rad, ~3 mm of stroke) before the flag says "moving" again: the object slipped or was
-/// lost. A jolt of the arm shakes the fingers, it does not move them on.
-const FINGER_SLIP_TRAVEL_RAD: f64 = 0.03;
 /// Activation takes this long in the twin (the real gripper opens and closes once).
 const ACTIVATION_TIME_S: f64 = 0.3;
 
@@ -213,8 +209,6 @@ pub(crate) struct GripperServo {
     pub history: [f64; FINGER_STALL_WINDOW],
     pub history_len: usize,
     pub history_head: usize,
-    /// Where the fingers stopped when they reported a contact (rad).
-    pub contact_rad: f64,
     /// `gFLT`. A fault (only ever injected: the twin has no over-current or supply model)
     /// holds the fingers and refuses actions until the gripper is re-activated.
     pub fault: GripperFault,
@@ -234,7 +228,6 @@ impl GripperServo {
             history: [0.0; FINGER_STALL_WINDOW],
             history_len: 0,
             history_head: 0,
-            contact_rad: 0.0,
             fault: GripperFault::None,
         }
     }
@@ -300,17 +293,17 @@ impl GripperServo {
                         } else {
                             ObjectDetection::ContactOpening
                         };
-                        self.contact_rad = q;
                     }
                 }
             }
             ObjectDetection::ContactClosing | ObjectDetection::ContactOpening => {
-                // A held object that slips out lets the fingers run on to the target.
+                // Latched until the next command, as on the 2F-85: a held object that slips
+                // out lets the fingers run on to the target (2 -> 3). Fingers that shake with
+                // a jolt of the arm, or close further on a block turning in the grasp, still
+                // hold it; reporting 0 ("moving, no object") there was the twin's flag
+                // dropping carried blocks.
                 if at_target {
                     self.object = ObjectDetection::AtPosition;
-                } else if towards * (q - self.contact_rad) > FINGER_SLIP_TRAVEL_RAD {
-                    self.object = ObjectDetection::Moving;
-                    self.history_len = 0;
                 }
             }
             ObjectDetection::AtPosition => {}
@@ -832,7 +825,6 @@ mod tests {
         // The fingers reach 0.45 rad after 0.32 s at full speed; the servo's set-point is a
         // quarter of the force limit ahead 0.09 s later.
         assert!(t < 0.32 + 0.15, "reported at {t} s");
-        assert!((g.contact_rad - 0.45).abs() < 0.001);
     }
 
     #[test]
@@ -871,7 +863,7 @@ mod tests {
     }
 
     #[test]
-    fn a_jolt_of_a_held_object_keeps_the_flag_and_a_slip_clears_it() {
+    fn a_jolt_or_a_turning_block_keeps_the_flag_and_a_slip_clears_it() {
         let (mut g, _) = stop_and_chatter(0.45, 0.0006, 3000);
         assert_eq!(g.object, ObjectDetection::ContactClosing);
         // The arm jolts: the fingers swing 10 mrad at up to 1 rad/s and settle again.
@@ -880,8 +872,14 @@ mod tests {
             step(&mut g, 0.45 + 0.01 * phase.sin(), 1.0 * phase.cos());
             assert_eq!(g.object, ObjectDetection::ContactClosing, "step {i}");
         }
+        // The block turns in the grasp: the fingers close 0.1 rad further, in bursts.
+        for i in 0..500 {
+            let q = 0.45 + 0.1 * ((i / 50) as f64 / 10.0);
+            step(&mut g, q, if i % 50 < 10 { 0.5 } else { 0.0 });
+            assert_eq!(g.object, ObjectDetection::ContactClosing, "step {i}");
+        }
         // The block slips out: the fingers run on to the target.
-        let mut q = 0.45;
+        let mut q = 0.55;
         for _ in 0..1000 {
             let v = g.speed_rad_s;
             q = (q + v * TIMESTEP_S).min(FINGER_CLOSED_RAD);
