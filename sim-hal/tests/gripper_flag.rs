@@ -101,3 +101,20 @@ fn close_on_a_block_near_the_table_reports_the_stop_promptly() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+#[test]
+fn a_block_turning_in_the_fingers_during_the_carry_keeps_the_flag() {
+    // Seed 0, after the oracle's first grasp: the next block taken at 45 deg to the
+    // oracle's yaw turns in the fingers on the way to the drop-off (they close 0.05 rad
+    // further in bursts). An intermediate fix that dropped the flag to 0 while the
+    // fingers moved on reported this carried block as lost.
+    let mut env = SimEnv::new(EnvConfig::default()).expect("env");
+    env.reset(0).expect("reset");
+    let first = env.oracle_grasp().expect("blocks");
+    env.execute_grasp(&first).expect("first attempt");
+    let base = env.oracle_grasp().expect("blocks left");
+    let a = env.execute_grasp(&shifted(&base, 0.0, 0.0, std::f64::consts::FRAC_PI_4)).expect("attempt");
+    let r = &a.record;
+    println!("truth {} device {} {:?}", r.success, r.report.device_success(), r.report);
+    assert_eq!(r.report.device_success(), r.success, "{a:#?}");
+}
