@@ -25,6 +25,15 @@ use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
 use std::time::Instant;
 
+/// The sim cell's calibration: every audited grasp is planned and guarded as on the cell.
+fn calibration() -> &'static hpsg_calib::Calibration {
+    static CAL: std::sync::OnceLock<hpsg_calib::Calibration> = std::sync::OnceLock::new();
+    CAL.get_or_init(|| {
+        hpsg_calib::Calibration::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../calib/cells/sim.toml"))
+            .expect("calib/cells/sim.toml")
+    })
+}
+
 /// Perturbations of the oracle's grasp per scene state (index 0: the oracle grasp itself).
 const PERTURBATIONS: usize = 8;
 
@@ -178,6 +187,8 @@ struct Counts {
     other_faults: u32,
     device_yes_truth_no: u32,
     device_no_truth_yes: u32,
+    /// Grasps the planner refused (not executed, not counted as attempts).
+    unplannable: u32,
 }
 
 /// Run `cmd` from `snap`; count it and explain anomalies.
@@ -190,7 +201,20 @@ fn audit_one(
     quiet: bool,
 ) -> Result<(), SimError> {
     env.restore(snap)?;
-    let a = env.execute_grasp(cmd)?;
+    let cal = calibration();
+    let guard = hpsg_calib::guard::MotionGuard::for_calibration(cal);
+    let primitive = env.config().primitive;
+    let plan = match hpsg_calib::grasp::plan_pose(cal, cmd, &primitive.home, &primitive) {
+        Ok(plan) => plan,
+        Err(e) => {
+            counts.unplannable += 1;
+            if !quiet {
+                println!("  {label}: refused by the planner: {e}");
+            }
+            return Ok(());
+        }
+    };
+    let a = env.execute_grasp(&plan, &guard)?;
     let r = &a.record;
     counts.attempts += 1;
     counts.truth_success += r.success as u32;
@@ -252,15 +276,14 @@ fn audit_one(
     env.restore(snap)?;
     let cell = env.cell().clone();
     let mut rec = Recorder { cell: cell.clone(), probes: Vec::new() };
-    let primitive = env.config().primitive;
-    let replay = run_grasp_primitive(&mut cell.arm(), &mut cell.gripper(), cmd, &primitive, &mut rec)
+    let replay = run_grasp_primitive(&mut cell.arm(), &mut cell.gripper(), &plan, &primitive, &mut rec)
         .map_err(|e| SimError::InvalidConfig(format!("replay refused: {e}")))?;
     if replay != r.report {
         println!("    (replay differs: {:?})", replay.fault);
     }
     print_probes(&rec.probes);
     env.restore(snap)?;
-    let again = env.execute_grasp(cmd)?;
+    let again = env.execute_grasp(&plan, &guard)?;
     if again.record != a.record {
         println!("    (second run differs)");
     }
@@ -312,7 +335,7 @@ fn main() -> Result<(), SimError> {
     }
     let c = &counts;
     println!(
-        "SUMMARY attempts {} slow_closes (> {SLOW_CLOSE_S} s) {} longest_close {:.2} s truth_success {} device_success {} close_timeouts {} other_faults {} disagreements {} (device 1 truth 0: {}, device 0 truth 1: {}) wall {:.0} s",
+        "SUMMARY attempts {} slow_closes (> {SLOW_CLOSE_S} s) {} longest_close {:.2} s truth_success {} device_success {} close_timeouts {} other_faults {} disagreements {} (device 1 truth 0: {}, device 0 truth 1: {}) refused_by_planner {} wall {:.0} s",
         c.attempts,
         c.slow_closes,
         c.longest_close_s,
@@ -323,6 +346,7 @@ fn main() -> Result<(), SimError> {
         c.device_yes_truth_no + c.device_no_truth_yes,
         c.device_yes_truth_no,
         c.device_no_truth_yes,
+        c.unplannable,
         t0.elapsed().as_secs_f64()
     );
     Ok(())

@@ -8,8 +8,9 @@
 //! the 6 s timeout); and a jolt during the carry flipped the flag of a firmly held block
 //! from 2 to 0, where it stayed. Only simulated time is measured.
 
-use hpsg_hal::devices::{GraspCommand, GraspPhase, Gripper, MoveOptions, ObjectDetection, PathKind};
-use hpsg_hal::geometry::top_down;
+use hpsg_hal::devices::{Arm, GraspCommand, GraspPhase, Gripper, MoveOptions, ObjectDetection};
+use hpsg_hal::geometry::{Pose, top_down};
+use hpsg_hal::kinematics::{Joints, UrParams};
 use hpsg_sim::prelude::*;
 use hpsg_sim::{BlockShape, ObjectSpec};
 use nalgebra::Vector3;
@@ -17,6 +18,17 @@ use nalgebra::Vector3;
 /// The slowest close the 2F-85 at full speed may take (s of device time): a free full
 /// stroke takes 0.57 s, a stop on an object is reported within 40 ms of it.
 const MAX_CLOSE_S: f64 = 1.0;
+
+/// The sim calibration: grasps are planned and guarded as on the cell.
+fn calibration() -> hpsg_calib::Calibration {
+    hpsg_calib::Calibration::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../calib/cells/sim.toml")).unwrap()
+}
+
+/// IK of a TCP target nearest the arm's joints (the low-level motion tests' planner).
+fn ik(arm: &mut SimArm, base_from_tcp: &Pose) -> Joints {
+    let q = arm.state().unwrap().joints;
+    UrParams::sim().ik_nearest(&(base_from_tcp * hpsg_sim::flange_from_tcp().inverse()), &q).unwrap()
+}
 
 /// `base` moved by `da_m` along the closing axis, `db_m` along the finger width, turned by
 /// `dyaw_rad` (the audit's perturbations).
@@ -33,6 +45,7 @@ fn shifted(base: &GraspCommand, da_m: f64, db_m: f64, dyaw_rad: f64) -> GraspCom
 #[test]
 fn device_verdict_matches_ground_truth_and_closes_end_promptly() {
     let mut env = SimEnv::new(EnvConfig::default()).expect("env");
+    let cal = calibration();
     let perturbations = [
         (0.0, 0.0, 0.0),
         (0.015, 0.0, 0.0),
@@ -49,7 +62,7 @@ fn device_verdict_matches_ground_truth_and_closes_end_promptly() {
         for (da, db, dyaw) in perturbations {
             env.restore(&snap).expect("restore");
             let cmd = shifted(&base, da, db, dyaw);
-            let a = env.execute_grasp(&cmd).expect("attempt");
+            let a = env.execute_pose(&cmd, &cal).expect("attempt");
             let r = &a.record;
             let close_s = r.report.durations.get(GraspPhase::Close);
             carried += r.success as u32;
@@ -87,9 +100,11 @@ fn close_on_a_block_near_the_table_reports_the_stop_promptly() {
         let cell = env.cell();
         let (mut arm, mut gripper) = (cell.arm(), cell.gripper());
         let above = top_down(Vector3::new(0.5, 0.0, 0.15), yaw);
-        arm.move_tcp(&above, PathKind::Joint, &MoveOptions::new(MotionLimits::TRANSIT)).expect("above");
+        let q = ik(&mut arm, &above);
+        arm.move_joints(&q, &MoveOptions::new(MotionLimits::TRANSIT)).expect("above");
         let at = top_down(Vector3::new(0.5, 0.0, z), yaw);
-        arm.move_tcp(&at, PathKind::Linear, &MoveOptions::guarded(MotionLimits::FINE, 25.0)).expect("descend");
+        let q = ik(&mut arm, &at);
+        arm.move_linear(&q, &MoveOptions::guarded(MotionLimits::FINE, 25.0)).expect("descend");
         let t0 = cell.time_s();
         let s = gripper.close(1.0, 1.0);
         let close_s = cell.time_s() - t0;
@@ -110,10 +125,11 @@ fn a_block_turning_in_the_fingers_during_the_carry_keeps_the_flag() {
     // fingers moved on reported this carried block as lost.
     let mut env = SimEnv::new(EnvConfig::default()).expect("env");
     env.reset(0).expect("reset");
+    let cal = calibration();
     let first = env.oracle_grasp().expect("blocks");
-    env.execute_grasp(&first).expect("first attempt");
+    env.execute_pose(&first, &cal).expect("first attempt");
     let base = env.oracle_grasp().expect("blocks left");
-    let a = env.execute_grasp(&shifted(&base, 0.0, 0.0, std::f64::consts::FRAC_PI_4)).expect("attempt");
+    let a = env.execute_pose(&shifted(&base, 0.0, 0.0, std::f64::consts::FRAC_PI_4), &cal).expect("attempt");
     let r = &a.record;
     println!("truth {} device {} {:?}", r.success, r.report.device_success(), r.report);
     assert_eq!(r.report.device_success(), r.success, "{a:#?}");
