@@ -7,7 +7,8 @@
 
 use crate::contract::ModelContract;
 use crate::onnx::proto::{
-    AttributeProto, Dim, GraphProto, ModelProto, NodeProto, TensorProto, ValueInfoProto, attribute_type,
+    AttributeProto, Dim, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, StringStringEntryProto, TensorProto,
+    ValueInfoProto, attribute_type,
 };
 
 /// ONNX opset written by this crate.
@@ -17,17 +18,32 @@ pub const IR_VERSION: i64 = 8;
 
 /// An integer-list attribute.
 pub fn attr_ints(name: &str, values: &[i64]) -> AttributeProto {
-    AttributeProto { name: name.to_owned(), r#type: attribute_type::INTS, ints: values.to_vec(), ..Default::default() }
+    AttributeProto {
+        name: Some(name.to_owned()),
+        r#type: Some(attribute_type::INTS),
+        ints: values.to_vec(),
+        ..Default::default()
+    }
 }
 
 /// An integer attribute.
 pub fn attr_int(name: &str, value: i64) -> AttributeProto {
-    AttributeProto { name: name.to_owned(), r#type: attribute_type::INT, i: value, ..Default::default() }
+    AttributeProto {
+        name: Some(name.to_owned()),
+        r#type: Some(attribute_type::INT),
+        i: Some(value),
+        ..Default::default()
+    }
 }
 
 /// A float attribute.
 pub fn attr_float(name: &str, value: f32) -> AttributeProto {
-    AttributeProto { name: name.to_owned(), r#type: attribute_type::FLOAT, f: value, ..Default::default() }
+    AttributeProto {
+        name: Some(name.to_owned()),
+        r#type: Some(attribute_type::FLOAT),
+        f: Some(value),
+        ..Default::default()
+    }
 }
 
 /// Fixed dims from a shape.
@@ -84,8 +100,8 @@ impl GraphBuilder {
     /// Adds a node.
     pub fn node(&mut self, op: &str, name: &str, inputs: &[&str], outputs: &[&str], attributes: Vec<AttributeProto>) {
         self.nodes.push(NodeProto {
-            op_type: op.to_owned(),
-            name: name.to_owned(),
+            op_type: Some(op.to_owned()),
+            name: Some(name.to_owned()),
             input: inputs.iter().map(|s| (*s).to_owned()).collect(),
             output: outputs.iter().map(|s| (*s).to_owned()).collect(),
             attribute: attributes,
@@ -154,18 +170,18 @@ impl GraphBuilder {
     /// contract, and the contract written as metadata.
     pub fn finish(self, graph_name: &str, contract: &ModelContract, producer_version: &str) -> ModelProto {
         let graph = GraphProto {
-            name: graph_name.to_owned(),
+            name: Some(graph_name.to_owned()),
             node: self.nodes,
             initializer: self.initializers,
-            sparse_initializer: Vec::new(),
             input: vec![ValueInfoProto::tensor_f32(&contract.input_name, fixed(&contract.input_shape()))],
             output: vec![ValueInfoProto::tensor_f32(&contract.output_name, fixed(&contract.output_shape()))],
+            ..Default::default()
         };
         let mut model = ModelProto {
-            ir_version: IR_VERSION,
-            opset_import: vec![(String::new(), OPSET)],
-            producer_name: "hpsg-models".to_owned(),
-            producer_version: producer_version.to_owned(),
+            ir_version: Some(IR_VERSION),
+            opset_import: vec![OperatorSetIdProto::new("", OPSET)],
+            producer_name: Some("hpsg-models".to_owned()),
+            producer_version: Some(producer_version.to_owned()),
             graph: Some(graph),
             ..Default::default()
         };
@@ -174,8 +190,9 @@ impl GraphBuilder {
     }
 }
 
-/// Replaces the model's `hpsg.*` metadata with `contract` (other keys are kept).
+/// Replaces the model's `hpsg.*` metadata with `contract`; every other field of the model,
+/// other metadata keys included, is kept as it is.
 pub fn set_contract(model: &mut ModelProto, contract: &ModelContract) {
-    model.metadata_props.retain(|(k, _)| !k.starts_with(crate::contract::keys::PREFIX));
-    model.metadata_props.extend(contract.to_metadata());
+    model.metadata_props.retain(|e| !e.key().starts_with(crate::contract::keys::PREFIX));
+    model.metadata_props.extend(contract.to_metadata().into_iter().map(|(k, v)| StringStringEntryProto::new(k, v)));
 }

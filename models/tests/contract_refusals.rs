@@ -8,7 +8,8 @@ use hpsg_models::contract::keys;
 use hpsg_models::onnx::{decode, encode};
 use hpsg_models::prelude::*;
 use hpsg_models::proto::{
-    AttributeProto, Dim, ModelProto, NodeProto, TensorProto, TypeProto, ValueInfoProto, attribute_type,
+    AttributeProto, Dim, FunctionProto, ModelProto, NodeProto, StringStringEntryProto, TensorProto, TypeProto,
+    ValueInfoProto, attribute_type,
 };
 use hpsg_models::reference::reference_model;
 
@@ -39,8 +40,8 @@ fn assert_refused(err: &ModelError, rule: Rule, needles: &[&str]) {
 }
 
 fn set_meta(m: &mut ModelProto, key: &str, value: &str) {
-    let entry = m.metadata_props.iter_mut().find(|(k, _)| k == key).expect("key present");
-    entry.1 = value.to_owned();
+    let entry = m.metadata_props.iter_mut().find(|e| e.key() == key).expect("key present");
+    entry.value = Some(value.to_owned());
 }
 
 fn graph(m: &mut ModelProto) -> &mut hpsg_models::proto::GraphProto {
@@ -48,7 +49,7 @@ fn graph(m: &mut ModelProto) -> &mut hpsg_models::proto::GraphProto {
 }
 
 fn set_dims(vi: &mut ValueInfoProto, dims: Vec<Dim>) {
-    vi.r#type = Some(TypeProto::Tensor { elem_type: 1, shape: Some(dims) });
+    vi.r#type = Some(TypeProto::tensor(1, Some(&dims)));
 }
 
 fn fixed(d: &[i64]) -> Vec<Dim> {
@@ -76,7 +77,11 @@ fn not_onnx_truncated_or_graphless() {
         &["protobuf"],
     );
     let bytes = encode(&reference());
-    assert_refused(&refuse_bytes(&bytes[..bytes.len() / 2], ModelKind::Policy), Rule::OnnxDecodable, &["runs past"]);
+    assert_refused(
+        &refuse_bytes(&bytes[..bytes.len() / 2], ModelKind::Policy),
+        Rule::OnnxDecodable,
+        &["protobuf decode failed", "buffer underflow"],
+    );
     let mut m = reference();
     m.graph = None;
     assert_refused(&refuse(&m), Rule::OnnxDecodable, &["no graph"]);
@@ -88,7 +93,7 @@ fn missing_metadata() {
     m.metadata_props.clear();
     assert_refused(&refuse(&m), Rule::MetadataPresent, &[keys::CONTRACT_VERSION]);
     let mut m = reference();
-    m.metadata_props.retain(|(k, _)| k != keys::HEIGHT_STD);
+    m.metadata_props.retain(|e| e.key() != keys::HEIGHT_STD);
     assert_refused(&refuse(&m), Rule::MetadataPresent, &[keys::HEIGHT_STD]);
 }
 
@@ -98,7 +103,7 @@ fn bad_metadata_values() {
     set_meta(&mut m, keys::CONTRACT_VERSION, "2");
     assert_refused(&refuse(&m), Rule::ContractVersion, &["2"]);
     let mut m = reference();
-    m.metadata_props.push(("hpsg.norm.colour_mean".into(), "0.5,0.5,0.5".into()));
+    m.metadata_props.push(StringStringEntryProto::new("hpsg.norm.colour_mean", "0.5,0.5,0.5"));
     assert_refused(&refuse(&m), Rule::MetadataKnownKeys, &["hpsg.norm.colour_mean"]);
     let mut m = reference();
     set_meta(&mut m, keys::OUTPUT_STRIDE, "eight");
@@ -160,7 +165,7 @@ fn wrong_dimension() {
 #[test]
 fn wrong_element_type_io_count_and_names() {
     let mut m = reference();
-    graph(&mut m).input[0].r#type = Some(TypeProto::Tensor { elem_type: 11, shape: Some(fixed(&[8, 4, 320, 320])) });
+    graph(&mut m).input[0].r#type = Some(TypeProto::tensor(11, Some(&fixed(&[8, 4, 320, 320]))));
     assert_refused(&refuse(&m), Rule::ElementType, &["DOUBLE"]);
     let mut m = reference();
     graph(&mut m).input.push(ValueInfoProto::tensor_f32("extra", fixed(&[1])));
@@ -173,16 +178,16 @@ fn wrong_element_type_io_count_and_names() {
 #[test]
 fn nan_and_inf_weights() {
     let mut m = reference();
-    let w = graph(&mut m).initializer.iter_mut().find(|t| t.name == "trunk1.conv.weight").unwrap();
-    w.raw_data[40..44].copy_from_slice(&f32::NAN.to_le_bytes());
+    let w = graph(&mut m).initializer.iter_mut().find(|t| t.name() == "trunk1.conv.weight").unwrap();
+    w.raw_data.as_mut().unwrap()[40..44].copy_from_slice(&f32::NAN.to_le_bytes());
     assert_refused(&refuse(&m), Rule::FiniteWeights, &["trunk1.conv.weight", "NaN", "element 10"]);
 
     let mut m = reference();
-    let var = graph(&mut m).initializer.iter_mut().find(|t| t.name == "stem.bn.var").unwrap();
-    let n = var.raw_data.len() / 4;
+    let var = graph(&mut m).initializer.iter_mut().find(|t| t.name() == "stem.bn.var").unwrap();
+    let n = var.raw_data().len() / 4;
     var.float_data = vec![1.0; n];
     var.float_data[3] = f32::INFINITY;
-    var.raw_data.clear();
+    var.raw_data = None;
     assert_refused(&refuse(&m), Rule::FiniteWeights, &["stem.bn.var", "inf", "element 3"]);
 
     // A NaN hidden in a Constant node feeding the graph.
@@ -191,12 +196,12 @@ fn nan_and_inf_weights() {
     graph(&mut m).node.insert(
         0,
         NodeProto {
-            op_type: "Constant".into(),
-            name: "hidden_constant".into(),
+            op_type: Some("Constant".into()),
+            name: Some("hidden_constant".into()),
             output: vec!["unused_constant".into()],
             attribute: vec![AttributeProto {
-                name: "value".into(),
-                r#type: attribute_type::TENSOR,
+                name: Some("value".into()),
+                r#type: Some(attribute_type::TENSOR),
                 t: Some(t),
                 ..Default::default()
             }],
@@ -205,27 +210,41 @@ fn nan_and_inf_weights() {
     );
     assert_refused(&refuse(&m), Rule::FiniteWeights, &["hidden_constant", "Constant"]);
 
+    // A NaN in the default value of a model-local function's attribute.
+    let mut m = reference();
+    m.functions.push(FunctionProto {
+        name: Some("helper".into()),
+        attribute_proto: vec![AttributeProto {
+            name: Some("alpha".into()),
+            r#type: Some(attribute_type::TENSOR),
+            t: Some(TensorProto::from_f32("alpha", &[1], &[f32::NAN])),
+            ..Default::default()
+        }],
+        ..Default::default()
+    });
+    assert_refused(&refuse(&m), Rule::FiniteWeights, &["function `helper`", "alpha"]);
+
     // A NaN attribute (batch-norm epsilon).
     let mut m = reference();
-    let bn = graph(&mut m).node.iter_mut().find(|n| n.op_type == "BatchNormalization").unwrap();
-    bn.attribute[0].f = f32::NAN;
+    let bn = graph(&mut m).node.iter_mut().find(|n| n.op_type() == "BatchNormalization").unwrap();
+    bn.attribute[0].f = Some(f32::NAN);
     assert_refused(&refuse(&m), Rule::FiniteWeights, &["epsilon"]);
 }
 
 #[test]
 fn external_weights() {
     let mut m = reference();
-    let w = graph(&mut m).initializer.iter_mut().find(|t| t.name == "head.weight").unwrap();
-    w.raw_data.clear();
-    w.data_location = 1;
-    w.external_data = vec![("location".into(), "weights.bin".into())];
+    let w = graph(&mut m).initializer.iter_mut().find(|t| t.name() == "head.weight").unwrap();
+    w.raw_data = None;
+    w.data_location = Some(1);
+    w.external_data = vec![StringStringEntryProto::new("location", "weights.bin")];
     assert_refused(&refuse(&m), Rule::EmbeddedWeights, &["head.weight", "external"]);
 }
 
 #[test]
 fn graph_onnx_runtime_cannot_load() {
     let mut m = reference();
-    graph(&mut m).node[0].op_type = "NotAnOperator".into();
+    graph(&mut m).node[0].op_type = Some("NotAnOperator".into());
     assert_refused(&refuse(&m), Rule::RuntimeLoad, &["NotAnOperator"]);
 }
 
@@ -238,10 +257,10 @@ fn graph_that_breaks_at_run_time() {
         &mut graph(&mut m).input[0],
         vec![Dim::Fixed(8), Dim::Symbolic("C".into()), Dim::Fixed(320), Dim::Fixed(320)],
     );
-    let w = graph(&mut m).initializer.iter_mut().find(|t| t.name == "stem.conv.weight").unwrap();
+    let w = graph(&mut m).initializer.iter_mut().find(|t| t.name() == "stem.conv.weight").unwrap();
     w.dims[1] = 3;
-    let keep = w.raw_data.len() / 4 * 3;
-    w.raw_data.truncate(keep);
+    let raw = w.raw_data.as_mut().unwrap();
+    raw.truncate(raw.len() / 4 * 3);
     assert_refused(&refuse(&m), Rule::RuntimeLoad, &["[8,4,P,P]"]);
 }
 
@@ -264,7 +283,7 @@ fn inspect_reports_the_violation_without_failing() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("nan.onnx");
     let mut m = reference();
-    graph(&mut m).initializer[0].raw_data[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
+    graph(&mut m).initializer[0].raw_data.as_mut().unwrap()[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
     std::fs::write(&path, encode(&m)).unwrap();
     let report = inspect(&path).unwrap();
     assert!(!report.accepted);
