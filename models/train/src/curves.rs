@@ -1,24 +1,39 @@
-//! Training curves as a PNG (`curves.png` in the run directory), redrawn at every
-//! checkpoint: three stacked panels sharing the step axis, each a moving average over
-//! `window` steps, auto-scaled to its own range (no text: the numbers are in
-//! metrics.jsonl, this is for a glance).
+//! Training curves, drawn with `plotters`: `curves.png` and `curves.svg` in the run
+//! directory, redrawn at every checkpoint. Three stacked panels share the step axis, each a
+//! moving average over `window` steps, auto-scaled to its own range, with a title, tick
+//! labels and light grid lines:
 //!
 //! 1. loss (Huber TD, steps that learned), red;
-//! 2. grasp success rate, green;
-//! 3. reward, blue, with ε as a grey line on the same (0..1 clamped) scale.
+//! 2. grasp success rate, green, with the greedy evaluations of `eval.jsonl` as dots (SVG);
+//! 3. reward, blue, with ε as a grey line on the same scale.
 //!
-//! [`write_curves_svg`] draws the same panels with axes, tick labels and titles, plus the
-//! greedy evaluations of `eval.jsonl` as points on the success panel (`curves.svg`, for
-//! reports and browsers).
+//! Text needs a font: the bitmap is rasterised with `ab_glyph` from Noto Sans Regular,
+//! embedded in the binary by the `notosans` crate and registered once as `sans-serif`, so
+//! no system font, fontconfig or freetype is involved (the SVG names `sans-serif` and lets
+//! the viewer pick; plotters uses the same font to lay the text out). The PNG is encoded
+//! with the `png` crate from plotters' in-memory RGB buffer.
 
 use std::path::Path;
+use std::sync::OnceLock;
+
+use plotters::backend::RGBPixel;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
 
 use crate::error::TrainError;
 use crate::run::StepMetrics;
 
-const W: usize = 800;
-const PANEL_H: usize = 160;
-const GAP: usize = 8;
+/// Image size in pixels (CSS pixels for the SVG).
+const SIZE_PX: (u32, u32) = (820, 660);
+const FONT: &str = "sans-serif";
+
+const LOSS: RGBColor = RGBColor(200, 30, 30);
+const SUCCESS: RGBColor = RGBColor(30, 150, 50);
+const EVAL: RGBColor = RGBColor(11, 93, 30);
+const REWARD: RGBColor = RGBColor(40, 70, 200);
+const EPSILON: RGBColor = RGBColor(150, 150, 150);
+const GRID: RGBColor = RGBColor(235, 235, 235);
 
 /// Moving average of `(step, value)` points over `window` points.
 fn smooth(points: &[(u64, f64)], window: usize) -> Vec<(u64, f64)> {
@@ -35,46 +50,7 @@ fn smooth(points: &[(u64, f64)], window: usize) -> Vec<(u64, f64)> {
     out
 }
 
-struct Canvas {
-    px: Vec<u8>,
-    h: usize,
-}
-
-impl Canvas {
-    fn set(&mut self, x: usize, y: usize, c: [u8; 3]) {
-        if x < W && y < self.h {
-            let i = 3 * (y * W + x);
-            self.px[i..i + 3].copy_from_slice(&c);
-        }
-    }
-
-    /// Polyline of `pts` in panel `panel`, x over `[0, max_step]`, y over `[lo, hi]`.
-    fn plot(&mut self, panel: usize, pts: &[(u64, f64)], max_step: u64, (lo, hi): (f64, f64), c: [u8; 3]) {
-        let top = panel * (PANEL_H + GAP);
-        let span = if hi > lo { hi - lo } else { 1.0 };
-        let to_xy = |&(s, v): &(u64, f64)| {
-            let x = (s as f64 / max_step.max(1) as f64 * (W - 1) as f64).round() as i64;
-            let y = top as f64 + (1.0 - ((v - lo) / span).clamp(0.0, 1.0)) * (PANEL_H - 1) as f64;
-            (x, y.round() as i64)
-        };
-        let mut prev: Option<(i64, i64)> = None;
-        for p in pts.iter().filter(|p| p.1.is_finite()) {
-            let (x, y) = to_xy(p);
-            let (x0, y0) = prev.unwrap_or((x, y));
-            // Bresenham-free: sample the segment densely enough for 1 px steps.
-            let n = (x - x0).abs().max((y - y0).abs()).max(1);
-            for k in 0..=n {
-                let xi = x0 + (x - x0) * k / n;
-                let yi = y0 + (y - y0) * k / n;
-                if xi >= 0 && yi >= 0 {
-                    self.set(xi as usize, yi as usize, c);
-                }
-            }
-            prev = Some((x, y));
-        }
-    }
-}
-
+/// `[lo, hi]` of the finite values, `(0, 1)` when there are none.
 fn range(pts: &[(u64, f64)]) -> (f64, f64) {
     let vals = pts.iter().map(|p| p.1).filter(|v| v.is_finite());
     let lo = vals.clone().fold(f64::INFINITY, f64::min);
@@ -82,56 +58,16 @@ fn range(pts: &[(u64, f64)]) -> (f64, f64) {
     if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) }
 }
 
-/// Draws the curves of `metrics` into `path`.
-pub fn write_curves(metrics: &[StepMetrics], window: usize, path: &Path) -> Result<(), TrainError> {
-    let h = 3 * PANEL_H + 2 * GAP;
-    let mut c = Canvas { px: vec![255; 3 * W * h], h };
-    for y in [PANEL_H, 2 * PANEL_H + GAP] {
-        for g in 0..GAP {
-            for x in 0..W {
-                c.set(x, y + g, [220, 220, 220]);
-            }
-        }
-    }
-    let max_step = metrics.last().map_or(1, |m| m.step.max(1));
-    let loss: Vec<_> = metrics.iter().filter_map(|m| m.loss.map(|l| (m.step, f64::from(l)))).collect();
-    let loss = smooth(&loss, window);
-    c.plot(0, &loss, max_step, range(&loss), [200, 30, 30]);
-    let success: Vec<_> = metrics.iter().map(|m| (m.step, f64::from(u8::from(m.success)))).collect();
-    c.plot(1, &smooth(&success, window), max_step, (0.0, 1.0), [30, 150, 50]);
-    let eps: Vec<_> = metrics.iter().map(|m| (m.step, m.epsilon)).collect();
-    c.plot(2, &eps, max_step, (0.0, 1.0), [150, 150, 150]);
-    let reward: Vec<_> = metrics.iter().map(|m| (m.step, f64::from(m.reward))).collect();
-    c.plot(2, &smooth(&reward, window), max_step, (0.0, 1.0), [40, 70, 200]);
-
-    let file = std::fs::File::create(path).map_err(|e| TrainError::io(path, e))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), W as u32, h as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let io = |e: png::EncodingError| TrainError::io(path, std::io::Error::other(e.to_string()));
-    let mut w = enc.write_header().map_err(io)?;
-    w.write_image_data(&c.px).map_err(io)?;
-    w.finish().map_err(io)
-}
-
-/// One SVG panel: title, y ticks at lo/mid/hi, x ticks every quarter, polylines and points.
-struct SvgPanel<'a> {
-    title: &'a str,
+/// One panel: title, y range, lines (points, colour) and dots.
+struct Panel {
+    title: String,
     range: (f64, f64),
-    lines: Vec<(Vec<(u64, f64)>, &'a str)>,
-    points: Vec<(u64, f64)>,
+    lines: Vec<(Vec<(u64, f64)>, RGBColor)>,
+    dots: Vec<(u64, f64)>,
 }
 
-/// The curves with axes and labels as SVG; `evals` are `(step, grasp success)` of the
-/// greedy evaluations.
-pub fn write_curves_svg(
-    metrics: &[StepMetrics],
-    evals: &[(u64, f64)],
-    window: usize,
-    path: &Path,
-) -> Result<(), TrainError> {
-    use std::fmt::Write as _;
-    let max_step = metrics.last().map_or(1, |m| m.step.max(1)).max(evals.last().map_or(1, |e| e.0));
+/// The three panels; `evals` are `(step, grasp success)` of the greedy evaluations.
+fn panels(metrics: &[StepMetrics], evals: &[(u64, f64)], window: usize) -> [Panel; 3] {
     let loss: Vec<_> = metrics.iter().filter_map(|m| m.loss.map(|l| (m.step, f64::from(l)))).collect();
     let loss = smooth(&loss, window);
     let success: Vec<_> = metrics.iter().map(|m| (m.step, f64::from(u8::from(m.success)))).collect();
@@ -139,84 +75,112 @@ pub fn write_curves_svg(
     let reward = smooth(&reward, window);
     let eps: Vec<_> = metrics.iter().map(|m| (m.step, m.epsilon)).collect();
     let (rlo, rhi) = range(&reward);
-    let panels = [
-        SvgPanel {
-            title: &format!("Huber TD loss ({window}-step mean)"),
+    let success_title = if evals.is_empty() {
+        format!("grasp success ({window}-step mean)")
+    } else {
+        format!("grasp success: training ({window}-step mean, line) and greedy evaluations (dots)")
+    };
+    [
+        Panel {
+            title: format!("Huber TD loss ({window}-step mean)"),
             range: range(&loss),
-            lines: vec![(loss.clone(), "#c81e1e")],
-            points: vec![],
+            lines: vec![(loss, LOSS)],
+            dots: vec![],
         },
-        SvgPanel {
-            title: &format!("grasp success: training ({window}-step mean, line) and greedy evaluations (dots)"),
+        Panel {
+            title: success_title,
             range: (0.0, 1.0),
-            lines: vec![(smooth(&success, window), "#1e9632")],
-            points: evals.to_vec(),
+            lines: vec![(smooth(&success, window), SUCCESS)],
+            dots: evals.to_vec(),
         },
-        SvgPanel {
-            title: &format!("reward ({window}-step mean, blue) and exploration ε (grey)"),
+        Panel {
+            title: format!("reward ({window}-step mean, blue) and exploration ε (grey)"),
             range: (rlo.min(0.0), rhi.max(1.0)),
-            lines: vec![(eps, "#969696"), (reward, "#2846c8")],
-            points: vec![],
+            lines: vec![(eps, EPSILON), (reward, REWARD)],
+            dots: vec![],
         },
-    ];
-    let (w, ph, left, top, gap) = (820.0, 170.0, 60.0, 24.0, 46.0);
-    let plot_w = w - left - 20.0;
-    let height = top + 3.0 * (ph + gap);
-    let mut svg = String::new();
-    let _ = write!(
-        svg,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{height}" font-family="sans-serif" font-size="11">"#
-    );
-    svg.push_str(r#"<rect width="100%" height="100%" fill="white"/>"#);
-    for (k, p) in panels.iter().enumerate() {
-        let y0 = top + k as f64 * (ph + gap);
+    ]
+}
+
+/// Registers the embedded font once per process; an error if its bytes do not parse.
+fn ensure_font() -> Result<(), String> {
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let ok = *REGISTERED
+        .get_or_init(|| plotters::style::register_font(FONT, FontStyle::Normal, notosans::REGULAR_TTF).is_ok());
+    if ok { Ok(()) } else { Err("the embedded Noto Sans font does not parse".to_owned()) }
+}
+
+/// Draws the panels stacked on `root`, x over `[0, max_step]`.
+fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, panels: &[Panel], max_step: u64) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(err)?;
+    let last = panels.len().saturating_sub(1);
+    for (k, (area, p)) in root.split_evenly((panels.len(), 1)).iter().zip(panels).enumerate() {
         let (lo, hi) = p.range;
-        let span = if hi > lo { hi - lo } else { 1.0 };
-        let x = |s: u64| left + s as f64 / max_step as f64 * plot_w;
-        let y = |v: f64| y0 + (1.0 - ((v - lo) / span).clamp(0.0, 1.0)) * ph;
-        let _ =
-            write!(svg, r#"<text x="{left}" y="{}" font-size="12" font-weight="bold">{}</text>"#, y0 - 6.0, p.title);
-        let _ =
-            write!(svg, r##"<rect x="{left}" y="{y0}" width="{plot_w}" height="{ph}" fill="none" stroke="#888"/>"##);
-        for v in [lo, lo + span / 2.0, hi] {
-            let _ = write!(
-                svg,
-                r##"<line x1="{left}" x2="{}" y1="{yy}" y2="{yy}" stroke="#eee"/><text x="{}" y="{}" text-anchor="end">{v:.3}</text>"##,
-                left + plot_w,
-                left - 4.0,
-                y(v) + 4.0,
-                yy = y(v)
-            );
+        let hi = if hi > lo { hi } else { lo + 1.0 };
+        let mut chart = ChartBuilder::on(area)
+            .caption(&p.title, (FONT, 14))
+            .margin(6)
+            .margin_right(24)
+            .x_label_area_size(if k == last { 36 } else { 20 })
+            .y_label_area_size(56)
+            .build_cartesian_2d(0..max_step, lo..hi)
+            .map_err(err)?;
+        let mut mesh = chart.configure_mesh();
+        mesh.x_labels(5).y_labels(3).bold_line_style(GRID).light_line_style(TRANSPARENT).label_style((FONT, 11));
+        if k == last {
+            mesh.x_desc("env step").axis_desc_style((FONT, 12));
         }
-        for q in 0..=4 {
-            let s = max_step * q / 4;
-            let _ = write!(svg, r#"<text x="{}" y="{}" text-anchor="middle">{s}</text>"#, x(s), y0 + ph + 14.0);
-        }
+        mesh.draw().map_err(err)?;
         for (pts, colour) in &p.lines {
-            let coords: Vec<String> =
-                pts.iter().filter(|p| p.1.is_finite()).map(|&(s, v)| format!("{:.1},{:.1}", x(s), y(v))).collect();
-            let _ = write!(
-                svg,
-                r#"<polyline fill="none" stroke="{colour}" stroke-width="1.2" points="{}"/>"#,
-                coords.join(" ")
-            );
+            let finite = pts.iter().copied().filter(|p| p.1.is_finite());
+            chart.draw_series(LineSeries::new(finite, colour.stroke_width(1))).map_err(err)?;
         }
-        for &(s, v) in &p.points {
-            let _ = write!(
-                svg,
-                r##"<circle cx="{:.1}" cy="{:.1}" r="4" fill="#0b5d1e"><title>step {s}: {:.1} %</title></circle>"##,
-                x(s),
-                y(v),
-                100.0 * v
-            );
-        }
+        chart.draw_series(p.dots.iter().map(|&(s, v)| Circle::new((s, v), 4, EVAL.filled()))).map_err(err)?;
     }
-    let _ = write!(
-        svg,
-        r#"<text x="{}" y="{}" text-anchor="middle">env step</text></svg>"#,
-        left + plot_w / 2.0,
-        height - 6.0
-    );
+    root.present().map_err(err)
+}
+
+fn max_step(metrics: &[StepMetrics], evals: &[(u64, f64)]) -> u64 {
+    metrics.last().map_or(1, |m| m.step).max(evals.last().map_or(1, |e| e.0)).max(1)
+}
+
+/// Draws the curves of `metrics` as a PNG into `path` (no evaluation dots).
+pub fn write_curves(metrics: &[StepMetrics], window: usize, path: &Path) -> Result<(), TrainError> {
+    let fail = |reason: String| TrainError::io(path, std::io::Error::other(reason));
+    ensure_font().map_err(fail)?;
+    let (w, h) = SIZE_PX;
+    let mut rgb = vec![0u8; 3 * w as usize * h as usize];
+    {
+        let backend =
+            BitMapBackend::<RGBPixel>::with_buffer_and_format(&mut rgb, (w, h)).map_err(|e| fail(e.to_string()))?;
+        draw(&backend.into_drawing_area(), &panels(metrics, &[], window), max_step(metrics, &[])).map_err(fail)?;
+    }
+    let file = std::fs::File::create(path).map_err(|e| TrainError::io(path, e))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let io = |e: png::EncodingError| fail(e.to_string());
+    let mut writer = enc.write_header().map_err(io)?;
+    writer.write_image_data(&rgb).map_err(io)?;
+    writer.finish().map_err(io)
+}
+
+/// The curves as SVG into `path`; `evals` are `(step, grasp success)` of the greedy
+/// evaluations, drawn as dots on the success panel.
+pub fn write_curves_svg(
+    metrics: &[StepMetrics],
+    evals: &[(u64, f64)],
+    window: usize,
+    path: &Path,
+) -> Result<(), TrainError> {
+    let fail = |reason: String| TrainError::io(path, std::io::Error::other(reason));
+    ensure_font().map_err(fail)?;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE_PX).into_drawing_area();
+        draw(&root, &panels(metrics, evals, window), max_step(metrics, evals)).map_err(fail)?;
+    }
     std::fs::write(path, svg).map_err(|e| TrainError::io(path, e))
 }
 
@@ -224,11 +188,8 @@ pub fn write_curves_svg(
 mod tests {
     use super::*;
 
-    #[test]
-    fn smoothing_and_png() {
-        let s = smooth(&[(0, 1.0), (1, 3.0), (2, 5.0)], 2);
-        assert_eq!(s, vec![(0, 1.0), (1, 2.0), (2, 4.0)]);
-        let m: Vec<StepMetrics> = (0..30)
+    fn metrics(n: u64) -> Vec<StepMetrics> {
+        (0..n)
             .map(|i| StepMetrics {
                 step: i,
                 episode: 0,
@@ -242,18 +203,64 @@ mod tests {
                 env_s: 0.0,
                 learn_s: 0.0,
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn smoothing() {
+        let s = smooth(&[(0, 1.0), (1, 3.0), (2, 5.0)], 2);
+        assert_eq!(s, vec![(0, 1.0), (1, 2.0), (2, 4.0)]);
+        assert_eq!(range(&[(0, f64::NAN)]), (0.0, 1.0));
+        assert_eq!(range(&[(0, 2.0), (1, -1.0), (2, f64::INFINITY)]), (-1.0, 2.0));
+    }
+
+    /// The pixels of the PNG at `path`, after checking its size.
+    fn png_pixels(path: &Path) -> Vec<[u8; 3]> {
+        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!((info.width, info.height), SIZE_PX);
+        buf[..info.buffer_size()].chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+    }
+
+    #[test]
+    fn png_has_the_size_the_curves_and_the_titles() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("c.png");
-        write_curves(&m, 5, &p).unwrap();
-        assert!(std::fs::read(&p).unwrap().starts_with(b"\x89PNG"));
+        let curves = [("loss", LOSS), ("success", SUCCESS), ("reward", REWARD), ("epsilon", EPSILON)];
+        let count = |px: &[[u8; 3]], c: RGBColor| px.iter().filter(|p| **p == [c.0, c.1, c.2]).count();
+        // No data: the empty panels, and (but for anti-aliased grey text) none of the curves' colours.
         write_curves(&[], 5, &p).unwrap();
+        let empty = png_pixels(&p);
+        write_curves(&metrics(30), 5, &p).unwrap();
+        let px = png_pixels(&p);
+        for (name, c) in curves {
+            let (with, without) = (count(&px, c), count(&empty, c));
+            assert!(with > without + 20, "{name} curve drawn: {with} pixels, {without} without data");
+        }
+        // Text is rasterised: the first panel's title sits in the top rows, above its axes.
+        let dark = px[..24 * SIZE_PX.0 as usize].iter().filter(|p| p.iter().all(|&v| v < 128)).count();
+        assert!(dark > 100, "title drawn: {dark} dark pixels");
+    }
+
+    #[test]
+    fn svg_has_the_panels_lines_dots_and_labels() {
+        let dir = tempfile::tempdir().unwrap();
         let svg = dir.path().join("c.svg");
-        write_curves_svg(&m, &[(10, 0.25), (20, 0.5)], 5, &svg).unwrap();
+        write_curves_svg(&metrics(30), &[(10, 0.25), (20, 0.5)], 5, &svg).unwrap();
         let text = std::fs::read_to_string(&svg).unwrap();
-        assert!(text.starts_with("<svg") && text.ends_with("</svg>"));
-        assert_eq!(text.matches("<polyline").count(), 4, "loss, success, epsilon, reward");
-        assert!(text.contains("step 20: 50.0 %") && text.contains("Huber TD loss"));
+        assert!(text.starts_with("<svg") && text.trim_end().ends_with("</svg>"), "{text}");
+        let line = |c: RGBColor| format!("stroke=\"#{:02X}{:02X}{:02X}\"", c.0, c.1, c.2);
+        for (name, c) in [("loss", LOSS), ("success", SUCCESS), ("reward", REWARD), ("epsilon", EPSILON)] {
+            let polyline = text.lines().filter(|l| l.contains("<polyline") && l.contains(&line(c))).count();
+            assert_eq!(polyline, 1, "{name}: one polyline in {}", line(c));
+        }
+        assert_eq!(text.matches("<circle").count(), 2, "one dot per evaluation");
+        for label in ["Huber TD loss (5-step mean)", "greedy evaluations (dots)", "exploration ε", "env step"] {
+            assert!(text.contains(label), "{label} missing");
+        }
         write_curves_svg(&[], &[], 5, &svg).unwrap();
+        assert!(std::fs::read_to_string(&svg).unwrap().contains("grasp success (5-step mean)"));
     }
 }
