@@ -28,7 +28,8 @@
 //!
 //! * CSV with a header: `base_x,base_y,base_z,cam_x,cam_y,cam_z` (metres), or
 //!   `base_x,base_y,base_z,u,v,depth_m` (pixel + raw metric depth; needs the camera
-//!   intrinsics from a calibration file). `#` starts a comment line.
+//!   intrinsics from a calibration file). `#` starts a comment line; columns may come in
+//!   any order, names are case-insensitive (read with the `csv` crate).
 //! * JSON: an array of `{"base": [x, y, z], "camera": [x, y, z]}` or
 //!   `{"base": [x, y, z], "pixel": [u, v], "depth_m": d}`.
 
@@ -406,47 +407,109 @@ fn parse_json(text: &str, path: &Path) -> Result<Vec<Observation>, SolveError> {
         .collect()
 }
 
+/// One CSV row. The header decides which of the optional columns a file has (checked once,
+/// before the rows); an empty cell reads as `None` and is refused row by row.
+#[derive(Deserialize)]
+struct CsvRow {
+    base_x: f64,
+    base_y: f64,
+    base_z: f64,
+    cam_x: Option<f64>,
+    cam_y: Option<f64>,
+    cam_z: Option<f64>,
+    u: Option<f64>,
+    v: Option<f64>,
+    depth_m: Option<f64>,
+}
+
+/// CSV through the `csv` crate: `#` comment lines, blank lines, surrounding spaces, quoted
+/// cells and CRLF line ends are all accepted; column names are case-insensitive and may
+/// come in any order (extra columns are ignored). Errors name the file and line.
 fn parse_csv(text: &str, path: &Path) -> Result<Vec<Observation>, SolveError> {
     let perr = |line: usize, message: String| SolveError::Parse { path: path.into(), line: Some(line), message };
-    let mut lines =
-        text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
-    let Some((hline, header)) = lines.next() else {
+    let at = |pos: Option<&csv::Position>| line_of(text, pos);
+    let cerr = |e: csv::Error| csv_error(&e, path, at(e.position()));
+    let mut reader = csv::ReaderBuilder::new().comment(Some(b'#')).trim(csv::Trim::All).from_reader(text.as_bytes());
+    let header = reader.headers().map_err(cerr)?.clone();
+    if header.iter().all(str::is_empty) {
         return Err(perr(1, "empty file: expected a header line".into()));
-    };
-    let names: Vec<String> = header.split(',').map(|s| s.trim().to_ascii_lowercase()).collect();
-    let col = |name: &str| names.iter().position(|n| n == name);
-    let base_cols = [col("base_x"), col("base_y"), col("base_z")];
-    let cam_cols = [col("cam_x"), col("cam_y"), col("cam_z")];
-    let px_cols = [col("u"), col("v"), col("depth_m")];
-    let all = |c: &[Option<usize>; 3]| -> Option<[usize; 3]> { Some([c[0]?, c[1]?, c[2]?]) };
-    let Some(b) = all(&base_cols) else {
+    }
+    let hline = at(header.position());
+    let header: csv::StringRecord = header.iter().map(str::to_ascii_lowercase).collect();
+    let has = |names: [&str; 3]| names.iter().all(|n| header.iter().any(|h| h == *n));
+    if !has(["base_x", "base_y", "base_z"]) {
         return Err(perr(hline, "header needs base_x,base_y,base_z".into()));
+    }
+    let kind_points = match (has(["cam_x", "cam_y", "cam_z"]), has(["u", "v", "depth_m"])) {
+        (true, false) => true,
+        (false, true) => false,
+        _ => return Err(perr(hline, "header needs either cam_x,cam_y,cam_z or u,v,depth_m (not both)".into())),
     };
-    let (kind_points, other) = match (all(&cam_cols), all(&px_cols)) {
-        (Some(c), None) => (true, c),
-        (None, Some(p)) => (false, p),
-        _ => {
-            return Err(perr(hline, "header needs either cam_x,cam_y,cam_z or u,v,depth_m (not both)".into()));
-        }
-    };
+    reader.set_headers(header.clone());
     let mut out = Vec::new();
-    for (lno, line) in lines {
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        if fields.len() != names.len() {
-            return Err(perr(lno, format!("{} fields, the header has {}", fields.len(), names.len())));
-        }
-        let num = |i: usize| -> Result<f64, SolveError> {
-            fields[i].parse::<f64>().map_err(|_| perr(lno, format!("{:?} is not a number", fields[i])))
-        };
-        let base = [num(b[0])?, num(b[1])?, num(b[2])?];
-        let o = [num(other[0])?, num(other[1])?, num(other[2])?];
+    for record in reader.records() {
+        let record = record.map_err(cerr)?;
+        let line = at(record.position());
+        let row: CsvRow = record.deserialize(Some(&header)).map_err(|e| match e.kind() {
+            csv::ErrorKind::Deserialize { err, .. } => {
+                let column = err.field().and_then(|i| header.get(usize::try_from(i).ok()?)).unwrap_or("?");
+                let cell = err.field().and_then(|i| record.get(usize::try_from(i).ok()?)).unwrap_or("");
+                match err.kind() {
+                    csv::DeserializeErrorKind::ParseFloat(_) => {
+                        perr(line, format!("{cell:?} is not a number (column {column})"))
+                    }
+                    other => perr(line, format!("column {column}: {other}")),
+                }
+            }
+            _ => cerr(e),
+        })?;
+        let need = |column: &str, value: Option<f64>| value.ok_or_else(|| perr(line, format!("{column} is empty")));
+        let base = [row.base_x, row.base_y, row.base_z];
         out.push(if kind_points {
-            Observation::Points { base, camera: o }
+            Observation::Points {
+                base,
+                camera: [need("cam_x", row.cam_x)?, need("cam_y", row.cam_y)?, need("cam_z", row.cam_z)?],
+            }
         } else {
-            Observation::Pixel { base, u: o[0], v: o[1], depth_m: o[2] }
+            Observation::Pixel {
+                base,
+                u: need("u", row.u)?,
+                v: need("v", row.v)?,
+                depth_m: need("depth_m", row.depth_m)?,
+            }
         });
     }
     Ok(out)
+}
+
+/// The 1-based line of the record that starts at `pos`. csv 1.4 puts a record's position
+/// (byte and line) where it started scanning, i.e. on the first of any comment and blank
+/// lines it skipped before the record, so the line is computed here from the byte offset,
+/// past those lines.
+fn line_of(text: &str, pos: Option<&csv::Position>) -> usize {
+    let bytes = text.as_bytes();
+    let mut at = pos.and_then(|p| usize::try_from(p.byte()).ok()).unwrap_or(0).min(bytes.len());
+    while at < bytes.len() {
+        let end = bytes[at..].iter().position(|&b| b == b'\n').map_or(bytes.len(), |i| at + i);
+        let line = &bytes[at..end];
+        if !(line.is_empty() || line == b"\r" || line.starts_with(b"#")) {
+            break;
+        }
+        at = end + 1;
+    }
+    1 + bytes[..at.min(bytes.len())].iter().filter(|&&b| b == b'\n').count()
+}
+
+/// A `csv` error as a [`SolveError::Parse`] naming the file and `line`.
+fn csv_error(e: &csv::Error, path: &Path, line: usize) -> SolveError {
+    let message = match e.kind() {
+        csv::ErrorKind::UnequalLengths { expected_len, len, .. } => {
+            format!("{len} fields, the header has {expected_len}")
+        }
+        csv::ErrorKind::Utf8 { err, .. } => format!("not UTF-8: {err}"),
+        _ => e.to_string(),
+    };
+    SolveError::Parse { path: path.into(), line: Some(line), message }
 }
 
 /// Turns observations into point pairs; pixel observations need the camera model (its
