@@ -9,7 +9,8 @@
 //! machines, and none is needed), and `prost-build` writes the Rust. Every field of the
 //! schema is kept, so decode → encode is lossless for any file written against it
 //! (doc strings, `value_info`, quantisation annotations, metadata on nodes and graphs, ...),
-//! including proto2 field presence: an attribute explicitly set to `0` stays set. Fields
+//! including proto2 field presence: an attribute explicitly set to `0` stays set; repeated
+//! numbers are written packed (see `models/build.rs`), like burn-onnx writes them. Fields
 //! *newer* than the vendored schema are dropped (prost keeps no unknown fields): update the
 //! schema (see `models/proto/README.md`) before editing files from a newer ONNX.
 //!
@@ -158,9 +159,11 @@ impl StringStringEntryProto {
 }
 
 impl OperatorSetIdProto {
-    /// An opset import: `domain` (`""` = the default ONNX domain) at `version`.
+    /// An opset import: `domain` at `version`. The default ONNX domain `""` is left unset
+    /// (the same meaning), as ONNX writers and the former hand-written codec write it.
     pub fn new(domain: impl Into<String>, version: i64) -> Self {
-        Self { domain: Some(domain.into()), version: Some(version) }
+        let domain: String = domain.into();
+        Self { domain: Some(domain).filter(|d| !d.is_empty()), version: Some(version) }
     }
 }
 

@@ -172,7 +172,12 @@ fn burn_onnx_export_round_trips_losslessly() {
     assert_eq!(encode(&back), bytes, "encoding is deterministic");
     // Nothing burn-onnx wrote was lost or altered, field by field, schema-less.
     assert!(same_encoding(&raw, &bytes), "a field of burn-onnx's file was lost or changed");
-    eprintln!("burn-onnx file: {} bytes, re-encoded: {} bytes (packing, field order)", raw.len(), bytes.len());
+    eprintln!(
+        "burn-onnx file: {} bytes, re-encoded: {} bytes, byte-identical: {}",
+        raw.len(),
+        bytes.len(),
+        bytes == raw
+    );
     // The comparison does catch a dropped field: the same file less its graph name.
     let mut renamed = model.clone();
     renamed.graph.as_mut().unwrap().name = None;
