@@ -52,9 +52,6 @@ pub struct RunSummary {
     pub episode_ends: BTreeMap<&'static str, usize>,
 }
 
-/// Everything the report shows. The slices are the run's records as the supervisor
-/// produced them; `stages` is [`crate::telemetry::StageHistograms::summary`].
-
 /// Whether a record counts as a grasp attempt (everything but `no_action`).
 pub(super) fn is_attempt(a: &AttemptRecord) -> bool {
     a.fault != Some(CellFault::NoAction)

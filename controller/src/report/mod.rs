@@ -66,6 +66,8 @@ pub const REPORT_VERSION: u32 = 1;
 pub const JSON_FILE: &str = "report.json";
 pub const HTML_FILE: &str = "report.html";
 
+/// Everything the report shows. The slices are the run's records as the supervisor
+/// produced them; `stages` is [`crate::telemetry::StageHistograms::summary`].
 #[derive(Debug, Clone)]
 pub struct RunReport<'a> {
     pub title: String,
