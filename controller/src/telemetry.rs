@@ -86,14 +86,18 @@ impl StageHistograms {
             .iter()
             .zip(&self.hist)
             .zip(&self.misses)
-            .map(|((stage, h), misses)| StageSummary {
-                stage: stage.name(),
-                count: h.len(),
-                p50_ms: h.value_at_quantile(0.5) as f64 / 1e3,
-                p99_ms: h.value_at_quantile(0.99) as f64 / 1e3,
-                max_ms: h.max() as f64 / 1e3,
-                mean_ms: h.mean() / 1e3,
-                budget_misses: *misses,
+            .map(|((stage, h), misses)| {
+                // The one implementation of latency statistics (values here are µs).
+                let stats = hpsg_models::bench::StageStats::from_histogram(h, 1.0);
+                StageSummary {
+                    stage: stage.name(),
+                    count: h.len(),
+                    p50_ms: stats.median_us / 1e3,
+                    p99_ms: stats.p99_us / 1e3,
+                    max_ms: stats.max_us / 1e3,
+                    mean_ms: stats.mean_us / 1e3,
+                    budget_misses: *misses,
+                }
             })
             .collect()
     }

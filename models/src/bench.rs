@@ -2,8 +2,9 @@
 //!
 //! Runs the pipeline `runs` times on one heightmap (after `warmup` unrecorded runs) and
 //! reports, per stage — pre-processing, ONNX Runtime, post-processing, argmax — and end
-//! to end, the median and the 99th percentile (nearest rank) plus min, mean and max, in
-//! microseconds. Build in release mode (`--release`) for meaningful numbers; the result
+//! to end, the median and the 99th percentile plus min, mean and max, in microseconds —
+//! read off an HDR histogram ([`StageStats::from_histogram`]), the one implementation of
+//! latency statistics the controller's stage telemetry uses too. Build in release mode (`--release`) for meaningful numbers; the result
 //! depends on the machine, the thread count and what else runs on it, so benches report
 //! numbers and never assert on them.
 
@@ -21,7 +22,7 @@ use crate::select::argmax;
 pub struct StageStats {
     /// Median.
     pub median_us: f64,
-    /// 99th percentile (nearest rank).
+    /// 99th percentile.
     pub p99_us: f64,
     /// Mean.
     pub mean_us: f64,
@@ -32,23 +33,33 @@ pub struct StageStats {
 }
 
 impl StageStats {
-    /// Statistics of `samples` (sorted in place). All zero for no samples.
-    pub fn from_samples(samples: &mut [Duration]) -> Self {
-        if samples.is_empty() {
-            return Self { median_us: 0.0, p99_us: 0.0, mean_us: 0.0, min_us: 0.0, max_us: 0.0 };
+    const ZERO: StageStats = StageStats { median_us: 0.0, p99_us: 0.0, mean_us: 0.0, min_us: 0.0, max_us: 0.0 };
+
+    /// Statistics of a histogram of values in `unit_us` microseconds (3 significant
+    /// digits, as HDR histograms keep them). All zero for an empty histogram.
+    pub fn from_histogram(h: &hdrhistogram::Histogram<u64>, unit_us: f64) -> Self {
+        if h.is_empty() {
+            return Self::ZERO;
         }
-        samples.sort_unstable();
-        let us = |d: Duration| d.as_secs_f64() * 1e6;
-        let n = samples.len();
-        let rank = |p: f64| samples[((p * n as f64).ceil() as usize).clamp(1, n) - 1];
-        let median = if n % 2 == 1 { us(samples[n / 2]) } else { 0.5 * (us(samples[n / 2 - 1]) + us(samples[n / 2])) };
         Self {
-            median_us: median,
-            p99_us: us(rank(0.99)),
-            mean_us: samples.iter().map(|&d| us(d)).sum::<f64>() / n as f64,
-            min_us: us(samples[0]),
-            max_us: us(samples[n - 1]),
+            median_us: h.value_at_quantile(0.5) as f64 * unit_us,
+            p99_us: h.value_at_quantile(0.99) as f64 * unit_us,
+            mean_us: h.mean() * unit_us,
+            min_us: h.min() as f64 * unit_us,
+            max_us: h.max() as f64 * unit_us,
         }
+    }
+
+    /// Statistics of `samples` through a nanosecond HDR histogram (1 ns .. 1 h).
+    pub fn from_samples(samples: &[Duration]) -> Self {
+        // Constant, valid bounds: creation cannot fail, and would only give zeros if it did.
+        let Ok(mut h) = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 3_600_000_000_000, 3) else {
+            return Self::ZERO;
+        };
+        for d in samples {
+            h.saturating_record((d.as_nanos() as u64).max(1));
+        }
+        Self::from_histogram(&h, 1e-3)
     }
 }
 
@@ -92,7 +103,7 @@ pub fn bench(pipeline: &mut Pipeline, hm: &Heightmap, runs: usize, warmup: usize
             s.push(d);
         }
     }
-    let [pre, ort, post, arg, total] = samples.each_mut().map(|s| StageStats::from_samples(s));
+    let [pre, ort, post, arg, total] = samples.each_ref().map(|s| StageStats::from_samples(s));
     Ok(BenchReport {
         model: pipeline.label().display().to_string(),
         intra_threads: pipeline.config().intra_threads,
@@ -111,13 +122,14 @@ mod tests {
 
     #[test]
     fn percentiles() {
-        let mut v: Vec<Duration> = (1..=100).rev().map(Duration::from_micros).collect();
-        let s = StageStats::from_samples(&mut v);
-        assert_eq!(s.min_us, 1.0);
-        assert_eq!(s.max_us, 100.0);
-        assert_eq!(s.p99_us, 99.0);
-        assert_eq!(s.median_us, 50.5);
-        assert!((s.mean_us - 50.5).abs() < 1e-9);
-        assert_eq!(StageStats::from_samples(&mut []).median_us, 0.0);
+        let v: Vec<Duration> = (1..=100).rev().map(Duration::from_micros).collect();
+        let s = StageStats::from_samples(&v);
+        // HDR histograms keep 3 significant digits: exact at these values but for the
+        // bucket width (<= 0.1 %).
+        let near = |a: f64, b: f64| (a - b).abs() <= b * 1e-3;
+        assert!(near(s.min_us, 1.0) && near(s.max_us, 100.0), "{s:?}");
+        assert!(near(s.p99_us, 99.0) && near(s.median_us, 50.0), "{s:?}");
+        assert!(near(s.mean_us, 50.5), "{s:?}");
+        assert_eq!(StageStats::from_samples(&[]).median_us, 0.0);
     }
 }
