@@ -492,11 +492,7 @@ impl Supervisor {
         let a = planned.action;
         rec.frame_sequence = Some(planned.frame_sequence);
         rec.action = Some([a.action.rotation as f64, a.action.row as f64, a.action.col as f64, a.q as f64]);
-        rec.selection = Some(match planned.selection.mode {
-            hpsg_models::select::SelectionMode::Greedy => "greedy",
-            hpsg_models::select::SelectionMode::Explore => "explore",
-            hpsg_models::select::SelectionMode::ExploreFallback => "explore_fallback",
-        });
+        rec.selection = Some(planned.selection.mode.into());
         rec.refused_candidates = planned.refused_candidates;
         rec.stage_ms = Some(planned.stage_ms);
         self.execute(rec, planned.plan, start)

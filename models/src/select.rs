@@ -127,8 +127,9 @@ pub fn candidates(q: QView<'_>, k: usize, rule: &ExplorationRule, out: &mut Vec<
 }
 
 /// How an ε-greedy selection came about.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, strum::IntoStaticStr)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum SelectionMode {
     /// The coin said exploit: the argmax.
     Greedy,
@@ -204,6 +205,14 @@ mod tests {
         d[40] = 1.0;
         let a = argmax(QView::new(8, 4, &d).unwrap()).unwrap();
         assert_eq!((a.action, a.q), (GraspAction { rotation: 1, row: 1, col: 0 }, 1.0));
+    }
+
+    #[test]
+    fn selection_mode_names_are_their_json_names() {
+        for m in [SelectionMode::Greedy, SelectionMode::Explore, SelectionMode::ExploreFallback] {
+            let name: &'static str = m.into();
+            assert_eq!(serde_json::to_value(m).unwrap(), name);
+        }
     }
 
     #[test]
