@@ -407,18 +407,41 @@ mod tests {
         let g = MotionGuard::for_calibration(&cal);
         let above = ik(&cal, 0.5, 0.0, 0.15, 0.0, &HOME);
         let at = ik(&cal, 0.5, 0.0, 0.05, 0.0, &above);
-        // The same grasp pose reached with wrist 3 a full turn away: a different joint
-        // vector for the same TCP pose, which a straight line from `above` never reaches.
-        let mut other = at;
-        other[5] += 2.0 * PI;
-        if cal.robot().limits.contains(&other) {
-            assert!(matches!(g.check_linear_path(&above, &other), Err(PathError::WrongBranch { .. })));
+        // The same grasp pose in another arm configuration (another IK branch, within the
+        // joint limits): a straight line from `above` arrives on `at`'s branch instead.
+        let flange = cal.robot().fk(&at);
+        let far = |q: &Joints| (0..6).map(|j| (q[j] - at[j]).abs()).fold(0.0, f64::max);
+        let other = *cal
+            .robot()
+            .ik(&flange)
+            .unwrap()
+            .as_slice()
+            .iter()
+            .filter(|q| cal.robot().limits.contains(q))
+            .max_by(|a, b| far(a).total_cmp(&far(b)))
+            .unwrap();
+        assert!(far(&other) > 0.5, "the cell has a second branch for this pose");
+        match g.check_linear_path(&above, &other) {
+            Err(PathError::WrongBranch { off_rad }) => assert!(off_rad > 0.5, "{off_rad}"),
+            r => panic!("expected a wrong-branch refusal, got {r:?}"),
         }
+        // The commanded branch itself passes.
+        g.check_linear_path(&above, &at).unwrap();
         // Not finite: refused before anything else.
         let mut nan = at;
         nan[2] = f64::NAN;
         assert!(matches!(g.check_linear_path(&above, &nan), Err(PathError::NotFinite { what: "target" })));
         assert!(matches!(g.check_joint_path(&nan, &above), Err(PathError::NotFinite { what: "start" })));
+    }
+
+    #[test]
+    fn a_turn_in_place_is_walked_in_rotation_steps() {
+        let cal = sim();
+        let g = MotionGuard::for_calibration(&cal);
+        let a = ik(&cal, 0.5, 0.0, 0.10, 0.0, &HOME);
+        let b = ik(&cal, 0.5, 0.0, 0.10, 0.5, &a);
+        // No translation: 0.5 rad in steps of at most 0.05 rad, plus the start.
+        assert_eq!(g.check_linear_path(&a, &b).unwrap().samples, 11);
     }
 
     #[test]
