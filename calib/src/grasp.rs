@@ -25,7 +25,7 @@
 //! counter-clockwise yaw in the base frame is a clockwise rotation of the drawn image.
 
 use crate::config::Calibration;
-use crate::guard::{MotionGuard, PathCheckSum, PathError};
+use crate::guard::{MotionGuard, PathCheck, PathError};
 use crate::heightmap::Heightmap;
 use crate::safety::EnvelopeError;
 use hpsg_hal::geometry::{wrap_angle, yaw_of};
@@ -179,7 +179,7 @@ fn plan_yaw(
         error: KinematicsError::NotFinite { what: "drop-off pose" },
     })?;
     let dropoff = ik("drop-off", dropoff_pose, &lift)?;
-    let mut verdict = PathCheckSum::default();
+    let mut verdict = PathCheck::EMPTY;
     let segments: [(&'static str, bool, &Joints, &Joints); 6] = [
         ("approach", false, current, &pre_grasp),
         ("descent", true, &pre_grasp, &at_grasp),

@@ -81,9 +81,11 @@ pub struct PathCheck {
 }
 
 impl PathCheck {
-    const EMPTY: PathCheck = PathCheck { samples: 0, min_clearance_m: f64::INFINITY };
+    /// Nothing checked yet; the start of a sum over segments.
+    pub const EMPTY: PathCheck = PathCheck { samples: 0, min_clearance_m: f64::INFINITY };
 
-    fn add(&mut self, other: PathCheck) {
+    /// Adds another segment's check (samples add up, the clearance is the smaller).
+    pub fn add(&mut self, other: PathCheck) {
         self.samples += other.samples;
         self.min_clearance_m = self.min_clearance_m.min(other.min_clearance_m);
     }
@@ -91,25 +93,6 @@ impl PathCheck {
     /// As recorded with a plan.
     pub fn verdict(&self) -> PathVerdict {
         PathVerdict { samples_checked: self.samples, min_clearance_m: self.min_clearance_m }
-    }
-}
-
-/// Accumulates the checks of several segments.
-#[derive(Debug, Clone, Copy)]
-pub struct PathCheckSum(PathCheck);
-
-impl Default for PathCheckSum {
-    fn default() -> Self {
-        Self(PathCheck::EMPTY)
-    }
-}
-
-impl PathCheckSum {
-    pub fn add(&mut self, check: PathCheck) {
-        self.0.add(check);
-    }
-    pub fn verdict(&self) -> PathVerdict {
-        self.0.verdict()
     }
 }
 
@@ -376,7 +359,7 @@ mod tests {
         // 12 cm in steps of at most 5 mm, plus the start.
         assert_eq!(l.samples, 25);
         assert!(l.min_clearance_m > 0.0 && l.min_clearance_m < 0.03, "{l:?}");
-        let mut sum = PathCheckSum::default();
+        let mut sum = PathCheck::EMPTY;
         sum.add(j);
         sum.add(l);
         assert_eq!(sum.verdict().samples_checked, j.samples + l.samples);

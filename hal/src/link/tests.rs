@@ -278,6 +278,17 @@ fn fake_device(listener: &std::net::TcpListener) -> (BufReader<TcpStream>, TcpSt
     (r, w)
 }
 
+/// Both channels of a fake device as a client opens them (command, then status, which
+/// asks for the TCP offset): the command connection, and the status one to keep open.
+type FakeChannel = (BufReader<TcpStream>, TcpStream);
+fn fake_device_channels(listener: &std::net::TcpListener) -> (FakeChannel, FakeChannel) {
+    let command = fake_device(listener);
+    let (mut st_r, mut st_w) = fake_device(listener);
+    let f = read_request(&mut st_r);
+    writeln!(st_w, "{{\"id\":{},\"ok\":{{\"pose\":[0,0,0.15,0,0,0]}}}}", f.id).unwrap();
+    (command, (st_r, st_w))
+}
+
 fn read_request(r: &mut BufReader<TcpStream>) -> RequestFrame {
     let mut line = String::new();
     r.read_line(&mut line).unwrap();
@@ -295,10 +306,7 @@ fn a_late_answer_is_never_taken_for_the_next_request() {
     let listener = bind("127.0.0.1:0").unwrap();
     let addr = listener.local_addr().unwrap().to_string();
     let device = std::thread::spawn(move || {
-        let (mut cmd_r, mut cmd_w) = fake_device(&listener);
-        let (mut st_r, mut st_w) = fake_device(&listener);
-        let f = read_request(&mut st_r);
-        writeln!(st_w, "{{\"id\":{},\"ok\":{{\"pose\":[0,0,0.15,0,0,0]}}}}", f.id).unwrap();
+        let ((mut cmd_r, mut cmd_w), _status) = fake_device_channels(&listener);
         // First move: answered too late (after the client's deadline), on the old socket.
         let first = read_request(&mut cmd_r);
         std::thread::sleep(Duration::from_millis(600));
@@ -328,10 +336,7 @@ fn an_answer_with_the_wrong_id_is_a_protocol_error() {
     let listener = bind("127.0.0.1:0").unwrap();
     let addr = listener.local_addr().unwrap().to_string();
     let device = std::thread::spawn(move || {
-        let (mut cmd_r, mut cmd_w) = fake_device(&listener);
-        let (mut st_r, mut st_w) = fake_device(&listener);
-        let f = read_request(&mut st_r);
-        writeln!(st_w, "{{\"id\":{},\"ok\":{{\"pose\":[0,0,0.15,0,0,0]}}}}", f.id).unwrap();
+        let ((mut cmd_r, mut cmd_w), _status) = fake_device_channels(&listener);
         let req = read_request(&mut cmd_r);
         writeln!(cmd_w, "{}", move_reply(req.id + 7, 1.0)).unwrap();
     });
