@@ -202,6 +202,11 @@ mod tests {
                 explored: false,
                 env_s: 0.0,
                 learn_s: 0.0,
+                policy_version: i,
+                wait_s: 0.0,
+                parts: Default::default(),
+                learn: Default::default(),
+                done_at_s: i as f64,
             })
             .collect()
     }

@@ -23,15 +23,16 @@
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
-use hpsg_calib::heightmap::Heightmap;
-use hpsg_models::contract::{INPUT_CHANNELS, Normalisation, ROTATIONS};
+use std::time::Instant;
+
+use hpsg_models::contract::{INPUT_CHANNELS, Normalisation};
 use hpsg_models::postprocess::Postprocessor;
 use hpsg_models::preprocess::Preprocessor;
-use hpsg_models::qmaps::QMaps;
 use hpsg_models::rotation::RotationFrame;
-use hpsg_models::select::{ExplorationRule, Explorer, Selection, argmax};
+use hpsg_models::select::{ExplorationRule, argmax};
 use serde::{Deserialize, Serialize};
 
+use crate::engine::{OnnxTemplate, OrtQ, PolicySnapshot, training_contract};
 use crate::error::TrainError;
 use crate::net::{QNet, QNetConfig};
 use crate::replay::{ReplayBuffer, Transition};
@@ -64,6 +65,12 @@ pub struct DqnConfig {
     pub huber_delta: f32,
     /// Adam's epsilon (PyTorch's default 1e-8, not burn's 1e-5).
     pub adam_epsilon: f32,
+    /// Learn on a crop of each executed rotation around the executed action, as large as
+    /// the net's receptive field needs for the 4 sampling taps to see exactly what they
+    /// see in the full image (needs a net without batch norm, whose batch statistics
+    /// would couple every pixel). Runs from before this option learn on full images.
+    #[serde(default)]
+    pub learn_crop: bool,
     /// Exploration rule: minimum cell distance from the argmax ...
     pub explore_min_cells: usize,
     /// ... or minimum yaw difference, degrees.
@@ -77,6 +84,7 @@ impl Default for DqnConfig {
             batch_size: 4,
             target_update: 50,
             huber_delta: 1.0,
+            learn_crop: false,
             adam_epsilon: 1e-8,
             explore_min_cells: ExplorationRule::PAPER.min_cells,
             explore_min_yaw_deg: ExplorationRule::PAPER.min_yaw_deg,
@@ -95,19 +103,31 @@ pub struct LearnStats {
     pub mean_target: f32,
 }
 
-/// Online net, target net, optimiser and the shared pre/post-processing.
+/// Wall time of the parts of one learning step, seconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct LearnTimes {
+    /// TD targets: the target net's Q maps of the next states (ONNX Runtime).
+    pub target_s: f64,
+    /// Pre-processing of the executed rotations, online forward pass, loss and backward.
+    pub forward_backward_s: f64,
+    /// Adam update.
+    pub optimiser_s: f64,
+}
+
+/// Online net (burn, trained), target net (burn for checkpoints, ONNX Runtime for the
+/// bootstrap), optimiser and the shared pre/post-processing.
 pub struct Agent {
     net_config: QNetConfig,
     cfg: DqnConfig,
     train_device: Device,
-    infer_device: Device,
     online: QNet,
     target: QNet,
+    target_q: OrtQ,
+    template: OnnxTemplate,
     optim: ModuleOptimizer,
     pre: Preprocessor,
     post: Postprocessor,
     input: Vec<f32>,
-    qmaps: QMaps,
     learn_steps: u64,
 }
 
@@ -126,25 +146,31 @@ impl Agent {
                 cfg.gamma, cfg.batch_size, cfg.target_update
             )));
         }
+        if cfg.learn_crop && net_config.batch_norm {
+            return Err(TrainError::Config(
+                "learning on crops needs a net without batch norm (its batch statistics couple every pixel)".into(),
+            ));
+        }
         let frame = RotationFrame::new(geometry.heightmap_size, geometry.padded_size)
             .map_err(|v| TrainError::Config(format!("geometry: {v}")))?;
         let post = Postprocessor::new(frame.clone(), net_config.output_stride)
             .map_err(|v| TrainError::Config(format!("geometry: {v}")))?;
         let pre = Preprocessor::new(frame, &Normalisation::VPG);
-        let infer_device = Device::flex();
-        let train_device = infer_device.clone().autodiff();
+        let train_device = Device::flex().autodiff();
         let online = net_config.init(seed, &train_device)?;
         let target = online.valid();
+        let template = OnnxTemplate::trace(&online, &training_contract(&net_config, geometry))?;
+        let target_q = OrtQ::new(&template.snapshot(&target, 0)?)?;
         let optim = AdamConfig::new().with_epsilon(cfg.adam_epsilon).init();
         Ok(Self {
             input: vec![0.0; pre.input_len()],
-            qmaps: QMaps::new(geometry.heightmap_size),
             net_config,
             cfg,
             train_device,
-            infer_device,
             online,
             target,
+            target_q,
+            template,
             optim,
             pre,
             post,
@@ -155,6 +181,11 @@ impl Agent {
     /// The network shape.
     pub fn net_config(&self) -> &QNetConfig {
         &self.net_config
+    }
+
+    /// The exploration rule of the learner's configuration.
+    pub fn exploration_rule(&self) -> ExplorationRule {
+        ExplorationRule { min_cells: self.cfg.explore_min_cells, min_yaw_deg: self.cfg.explore_min_yaw_deg }
     }
 
     /// The online network (training mode).
@@ -173,11 +204,19 @@ impl Agent {
     }
 
     /// Replaces the networks, optimiser state and step counter (checkpoint resume).
-    pub fn restore(&mut self, online: QNet, target: QNet, optim: ModuleOptimizer, learn_steps: u64) {
+    pub fn restore(
+        &mut self,
+        online: QNet,
+        target: QNet,
+        optim: ModuleOptimizer,
+        learn_steps: u64,
+    ) -> Result<(), TrainError> {
+        self.target_q = OrtQ::new(&self.template.snapshot(&target, learn_steps)?)?;
         self.online = online;
         self.target = target;
         self.optim = optim;
         self.learn_steps = learn_steps;
+        Ok(())
     }
 
     /// The optimiser (its state goes into checkpoints).
@@ -190,116 +229,141 @@ impl Agent {
         &self.train_device
     }
 
-    /// The plain (inference) device.
-    pub fn infer_device(&self) -> &Device {
-        &self.infer_device
-    }
-
-    /// Q maps of `hm` under `net` (inference mode), into the agent's buffer.
-    fn q_maps_with(&mut self, use_target: bool, hm: &Heightmap) -> Result<&QMaps, TrainError> {
-        self.pre.process(hm, &mut self.input)?;
-        let p = self.pre.frame().padded_size();
-        let x = Tensor::<4>::from_data(
-            TensorData::new(self.input.clone(), [ROTATIONS, INPUT_CHANNELS, p, p]),
-            &self.infer_device,
-        );
-        let net = if use_target { self.target.clone() } else { self.online.valid() };
-        let raw = to_vec(net.forward(x))?;
-        self.post.run(&raw, &hm.valid, &mut self.qmaps)?;
-        Ok(&self.qmaps)
-    }
-
-    /// Q maps of `hm` under the online net.
-    pub fn q_maps(&mut self, hm: &Heightmap) -> Result<&QMaps, TrainError> {
-        self.q_maps_with(false, hm)
-    }
-
-    /// ε-greedy action with the paper's exploration rule. `coin_seed` seeds the coin flip
-    /// (derived from the run seed and the step, so a resumed run flips the same coins).
-    /// `None` only if every cell is masked.
-    pub fn act(&mut self, hm: &Heightmap, epsilon: f64, coin_seed: u64) -> Result<Option<Selection>, TrainError> {
-        let rule = ExplorationRule { min_cells: self.cfg.explore_min_cells, min_yaw_deg: self.cfg.explore_min_yaw_deg };
-        let q = self.q_maps_with(false, hm)?;
-        Ok(Explorer::new(coin_seed, rule).select(q.view(), epsilon))
+    /// The online net's current weights as an in-memory ONNX model tagged `version`
+    /// (what the actor runs).
+    pub fn snapshot(&self, version: u64) -> Result<PolicySnapshot, TrainError> {
+        self.template.snapshot(&self.online, version)
     }
 
     /// Refreshes the target network from the online one.
-    pub fn sync_target(&mut self) {
+    pub fn sync_target(&mut self) -> Result<(), TrainError> {
         self.target = self.online.valid();
+        self.target_q = OrtQ::new(&self.template.snapshot(&self.target, self.learn_steps)?)?;
+        Ok(())
     }
 
     /// One learning step on the transitions at `indices` of `replay`, with learning rate
     /// `lr`. Refreshes the target net every `target_update` steps.
-    pub fn learn(&mut self, replay: &ReplayBuffer, indices: &[usize], lr: f64) -> Result<LearnStats, TrainError> {
+    pub fn learn(
+        &mut self,
+        replay: &ReplayBuffer,
+        indices: &[usize],
+        lr: f64,
+    ) -> Result<(LearnStats, LearnTimes), TrainError> {
         let batch: Vec<&Transition> = indices.iter().filter_map(|&i| replay.get(i)).collect();
         if batch.is_empty() {
             return Err(TrainError::Config("learning step on an empty minibatch".into()));
         }
+        let t0 = Instant::now();
         let p = self.pre.frame().padded_size();
-        let l = p / self.net_config.output_stride;
+        let stride = self.net_config.output_stride;
+        let l = p / stride;
         let image = INPUT_CHANNELS * p * p;
         let b = batch.len();
 
-        // TD targets from the target network (no gradient): the non-terminal next states
-        // go through one batched forward pass ([8k, 4, P, P]), then each through the
-        // post-processing, whose max is the bootstrap value.
-        let live: Vec<&Transition> = batch.iter().copied().filter(|t| !t.done).collect();
-        let mut futures = Vec::with_capacity(live.len());
-        if !live.is_empty() {
-            let mut next_images = Vec::with_capacity(live.len() * self.input.len());
-            for t in &live {
-                self.pre.process(&t.next_state, &mut self.input)?;
-                next_images.extend_from_slice(&self.input);
-            }
-            let x = Tensor::<4>::from_data(
-                TensorData::new(next_images, [live.len() * ROTATIONS, INPUT_CHANNELS, p, p]),
-                &self.infer_device,
-            );
-            let raw = to_vec(self.target.forward(x))?;
-            for (t, out) in live.iter().zip(raw.chunks_exact(ROTATIONS * l * l)) {
-                self.post.run(out, &t.next_state.valid, &mut self.qmaps)?;
-                futures.push(argmax(self.qmaps.view()).map_or(0.0, |a| a.q));
-            }
+        // TD targets from the target network (no gradient, ONNX Runtime): the max of each
+        // non-terminal next state's masked Q maps is its bootstrap value.
+        let mut targets = Vec::with_capacity(b);
+        for t in &batch {
+            let future = if t.done {
+                0.0
+            } else {
+                self.cfg.gamma * argmax(self.target_q.q_maps(&t.next_state)?.view()).map_or(0.0, |a| a.q)
+            };
+            targets.push(t.reward + future);
         }
-        let mut futures = futures.into_iter();
-        let targets: Vec<f32> = batch
-            .iter()
-            .map(|t| t.reward + if t.done { 0.0 } else { self.cfg.gamma * futures.next().unwrap_or(0.0) })
-            .collect();
+        let t1 = Instant::now();
 
-        // Executed-rotation images and the taps selecting Q(s, a) from the output.
-        let mut images = Vec::with_capacity(b * image);
-        let mut weights = vec![0.0f32; b * l * l];
+        // Executed-rotation images (or crops of them) and the taps selecting Q(s, a) from
+        // the output.
+        let window = self.learn_window();
+        let side = window.cells * stride;
+        let mut images = Vec::with_capacity(b * INPUT_CHANNELS * side * side);
+        let mut weights = vec![0.0f32; b * window.cells * window.cells];
         for (k, t) in batch.iter().enumerate() {
             let a = t.action;
             let taps = self
                 .post
                 .taps(a.rotation, a.row, a.col)
                 .ok_or_else(|| TrainError::Config(format!("replayed action {a:?} outside the Q maps")))?;
+            // Taps index the [8][L][L] output; keep this rotation's (row, col) cells.
+            let cells: Vec<(usize, usize, f32)> =
+                taps.into_iter().map(|(idx, w)| ((idx % (l * l)) / l, idx % l, w)).collect();
+            let (r0, c0) = window.origin(&cells);
             self.pre.process(&t.state, &mut self.input)?;
-            images.extend_from_slice(&self.input[a.rotation * image..(a.rotation + 1) * image]);
-            for (idx, w) in taps {
-                // Taps index the [8][L][L] output; this rotation's image is row k.
-                let local = idx - a.rotation * l * l;
-                weights[k * l * l + local] += w;
+            let rot = &self.input[a.rotation * image..(a.rotation + 1) * image];
+            for ch in 0..INPUT_CHANNELS {
+                for y in r0 * stride..r0 * stride + side {
+                    let row = ch * p * p + y * p + c0 * stride;
+                    images.extend_from_slice(&rot[row..row + side]);
+                }
+            }
+            for (i, j, w) in cells {
+                weights[(k * window.cells + (i - r0)) * window.cells + (j - c0)] += w;
             }
         }
-        let x = Tensor::<4>::from_data(TensorData::new(images, [b, INPUT_CHANNELS, p, p]), &self.train_device);
-        let w = Tensor::<2>::from_data(TensorData::new(weights, [b, l * l]), &self.train_device);
+        let cells = window.cells * window.cells;
+        let x = Tensor::<4>::from_data(TensorData::new(images, [b, INPUT_CHANNELS, side, side]), &self.train_device);
+        let w = Tensor::<2>::from_data(TensorData::new(weights, [b, cells]), &self.train_device);
         let y = Tensor::<1>::from_data(TensorData::new(targets.clone(), [b]), &self.train_device);
-        let out = self.online.forward(x).reshape([b, l * l]);
+        let out = self.online.forward(x).reshape([b, cells]);
         let q: Tensor<1> = (out * w).sum_dim(1).reshape([b]);
         let loss = huber(q.clone() - y, self.cfg.huber_delta).mean();
         let loss_value = to_vec(loss.clone())?.first().copied().unwrap_or(f32::NAN);
         let mean_q = to_vec(q.detach())?.iter().sum::<f32>() / b as f32;
         let grads = GradientsParams::from_grads(loss.backward(), &self.online);
+        let t2 = Instant::now();
         let online = self.online.clone();
         self.online = self.optim.step(lr, online, grads);
         self.learn_steps += 1;
+        let t3 = Instant::now();
         if self.learn_steps.is_multiple_of(self.cfg.target_update) {
-            self.sync_target();
+            self.sync_target()?;
         }
-        Ok(LearnStats { loss: loss_value, mean_q, mean_target: targets.iter().sum::<f32>() / b as f32 })
+        let stats = LearnStats { loss: loss_value, mean_q, mean_target: targets.iter().sum::<f32>() / b as f32 };
+        let times = LearnTimes {
+            target_s: (t1 - t0).as_secs_f64() + t3.elapsed().as_secs_f64(),
+            forward_backward_s: (t2 - t1).as_secs_f64(),
+            optimiser_s: (t3 - t2).as_secs_f64(),
+        };
+        Ok((stats, times))
+    }
+}
+
+/// The output cells the learner feeds: a `cells x cells` window of the `side x side`
+/// output map (the whole map unless learning on crops).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LearnWindow {
+    /// Output side L.
+    pub side: usize,
+    /// Window side, cells.
+    pub cells: usize,
+    /// Cells kept on each side of the taps.
+    pub margin: usize,
+}
+
+impl LearnWindow {
+    /// Top-left cell of the window holding `taps` (row, col, weight) with `margin` cells
+    /// around them, clamped to the map (where the map's edge is the window's, the
+    /// convolutions see the same zero padding as on the full image).
+    pub fn origin(&self, taps: &[(usize, usize, f32)]) -> (usize, usize) {
+        let lo = |f: fn(&(usize, usize, f32)) -> usize| taps.iter().map(f).min().unwrap_or(0);
+        let clamp = |v: usize| v.saturating_sub(self.margin).min(self.side - self.cells);
+        (clamp(lo(|t| t.0)), clamp(lo(|t| t.1)))
+    }
+}
+
+impl Agent {
+    /// The window the learner feeds (see [`DqnConfig::learn_crop`]).
+    pub fn learn_window(&self) -> LearnWindow {
+        let side = self.pre.frame().padded_size() / self.net_config.output_stride;
+        if !self.cfg.learn_crop {
+            return LearnWindow { side, cells: side, margin: 0 };
+        }
+        // Half the receptive field in cells, plus one for the offset of a cell's centre.
+        let margin = self.net_config.receptive_field().div_ceil(2 * self.net_config.output_stride) + 1;
+        // The taps span at most 2 x 2 cells.
+        LearnWindow { side, cells: (2 + 2 * margin).min(side), margin }
     }
 }
 

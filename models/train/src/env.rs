@@ -27,6 +27,20 @@ pub struct StepResult {
     pub done: bool,
 }
 
+/// Wall time of the parts of the last [`GraspEnv::observe`] and [`GraspEnv::step`],
+/// seconds (zero where an environment does not measure them).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EnvTimings {
+    /// Rendering the camera (last observation).
+    pub render_s: f64,
+    /// Frame validation and heightmap projection (last observation).
+    pub heightmap_s: f64,
+    /// Planning the grasp (last step).
+    pub plan_s: f64,
+    /// Executing the grasp (last step).
+    pub primitive_s: f64,
+}
+
 /// What the trainer needs from a simulator. See the module docs.
 pub trait GraspEnv {
     /// Side of the heightmaps this environment produces.
@@ -40,6 +54,10 @@ pub trait GraspEnv {
     fn step(&mut self, action: &GraspAction) -> Result<StepResult, TrainError>;
     /// Whether the workspace is empty (the episode "completed", for evaluation).
     fn is_cleared(&self) -> bool;
+    /// Timings of the last observation and step.
+    fn timings(&self) -> EnvTimings {
+        EnvTimings::default()
+    }
 }
 
 /// Episode rules (the paper's: at most 30 attempts, stuck after 10 unchanged attempts):

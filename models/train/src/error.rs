@@ -36,6 +36,12 @@ pub enum TrainError {
     /// The environment failed (simulator error, bad action).
     #[error("environment: {0}")]
     Env(String),
+    /// The learner thread stopped (its own error, if any, is reported when it is joined).
+    #[error("the learner thread stopped")]
+    LearnerGone,
+    /// The actor thread stopped.
+    #[error("the actor stopped")]
+    ActorGone,
     /// A resumed run does not match its directory (different config, missing files).
     #[error("cannot resume: {0}")]
     Resume(String),

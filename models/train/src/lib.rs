@@ -32,12 +32,16 @@
 //!
 //! Errors are [`error::TrainError`]; no panics on bad input.
 
+pub mod actor;
+pub mod bench;
 pub mod curves;
 pub mod dqn;
+pub mod engine;
 pub mod env;
 pub mod error;
 pub mod eval;
 pub mod export;
+pub mod learner;
 pub mod net;
 pub mod replay;
 pub mod reward;

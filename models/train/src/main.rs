@@ -40,12 +40,8 @@ enum Command {
         /// Seed of everything random.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Base width of the network (later stages double it).
-        #[arg(long, default_value_t = 8)]
-        width: usize,
-        /// Trunk depth (3x3 convolutions at full width).
-        #[arg(long, default_value_t = 2)]
-        depth: usize,
+        #[command(flatten)]
+        net: NetArgs,
         /// Peak learning rate of the cosine warm-restart schedule (the paper: 5e-5, for a
         /// pre-trained DenseNet; a small net trained from scratch wants more).
         #[arg(long, default_value_t = 5e-5)]
@@ -59,18 +55,8 @@ enum Command {
         /// Env steps between checkpoints.
         #[arg(long, default_value_t = 500)]
         checkpoint_every: u64,
-        /// Environment: `sim` (the MuJoCo cell) or `synthetic` (fast toy blocks, tests).
-        #[arg(long, default_value = "sim")]
-        env: String,
-        /// Scenario of the sim environment.
-        #[arg(long, default_value = "blocks10")]
-        scenario: String,
-        /// Calibration of the sim cell.
-        #[arg(long, default_value = "calib/cells/sim.toml")]
-        calibration: PathBuf,
-        /// Blocks per episode of the synthetic scene.
-        #[arg(long, default_value_t = 10)]
-        blocks: usize,
+        #[command(flatten)]
+        env: EnvArgs,
         /// Env steps between greedy evaluations (0: never); results in eval.jsonl.
         #[arg(long, default_value_t = 0)]
         eval_every: u64,
@@ -86,6 +72,32 @@ enum Command {
         /// Run id written into exports (default: the directory name).
         #[arg(long)]
         run_id: Option<String>,
+    },
+    /// Measure one env step and one learning step by part (median, p99) on the real
+    /// training loop, in a scratch run; or summarise an existing run's metrics.
+    Bench {
+        /// Env steps to run (the first `--warmup` are not measured).
+        #[arg(long, default_value_t = 120)]
+        steps: u64,
+        /// Steps skipped before measuring (learning starts, sessions warm up).
+        #[arg(long, default_value_t = 20)]
+        warmup: usize,
+        #[command(flatten)]
+        net: NetArgs,
+        #[command(flatten)]
+        env: EnvArgs,
+        /// Transitions per learning step.
+        #[arg(long, default_value_t = 4)]
+        batch: usize,
+        /// Summarise this run directory's metrics.jsonl instead of running.
+        #[arg(long)]
+        summarize: Option<PathBuf>,
+        /// Name of the result (files LABEL.json and LABEL.md in --out).
+        #[arg(long, default_value = "train-bench")]
+        label: String,
+        /// Output directory of the report.
+        #[arg(long, default_value = "docs/bench")]
+        out: PathBuf,
     },
     /// Export a checkpoint to an ONNX file meeting the model contract.
     Export {
@@ -130,6 +142,68 @@ enum Command {
     },
 }
 
+/// Network shape.
+#[derive(clap::Args, Debug, Clone)]
+struct NetArgs {
+    /// Base width of the network (later stages double it).
+    #[arg(long, default_value_t = 8)]
+    width: usize,
+    /// Trunk depth (3x3 convolutions at full width).
+    #[arg(long, default_value_t = 2)]
+    depth: usize,
+    /// Largest lag of the acting policy behind the learner, in learning steps.
+    #[arg(long, default_value_t = 4)]
+    policy_lag: u64,
+    /// Batch norm after each convolution, learning on full images (the first shipped
+    /// policy's net; ~10x slower learning steps than the default crops).
+    #[arg(long)]
+    batch_norm: bool,
+}
+
+/// The training environment.
+#[derive(clap::Args, Debug, Clone)]
+struct EnvArgs {
+    /// Environment: `sim` (the MuJoCo cell) or `synthetic` (fast toy blocks, tests).
+    #[arg(long, default_value = "sim")]
+    env: String,
+    /// Scenario of the sim environment.
+    #[arg(long, default_value = "blocks10")]
+    scenario: String,
+    /// Calibration of the sim cell.
+    #[arg(long, default_value = "calib/cells/sim.toml")]
+    calibration: PathBuf,
+    /// Blocks per episode of the synthetic scene.
+    #[arg(long, default_value_t = 10)]
+    blocks: usize,
+}
+
+impl EnvArgs {
+    fn spec(&self) -> Result<EnvSpec> {
+        Ok(match self.env.as_str() {
+            "sim" => EnvSpec::Sim {
+                scenario: self.scenario.clone(),
+                // Absolute, so `--resume` works from any directory.
+                calibration: self
+                    .calibration
+                    .canonicalize()
+                    .with_context(|| format!("calibration {}", self.calibration.display()))?,
+            },
+            "synthetic" => EnvSpec::Synthetic { blocks: self.blocks },
+            other => bail!("unknown --env '{other}' (sim or synthetic)"),
+        })
+    }
+}
+
+impl NetArgs {
+    fn apply(&self, cfg: &mut RunConfig) {
+        cfg.net.base_width = self.width;
+        cfg.net.trunk_depth = self.depth;
+        cfg.net.batch_norm = self.batch_norm;
+        cfg.dqn.learn_crop = !self.batch_norm;
+        cfg.policy_lag = self.policy_lag;
+    }
+}
+
 fn export_checkpoint(checkpoint: &std::path::Path, out: &std::path::Path) -> Result<()> {
     let (cfg, state, net) = load_checkpoint_for_export(checkpoint)
         .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
@@ -159,16 +233,12 @@ fn main() -> Result<()> {
             steps,
             out,
             seed,
-            width,
-            depth,
+            net,
             lr,
             epsilon_decay_fraction,
             batch,
             checkpoint_every,
             env,
-            scenario,
-            calibration,
-            blocks,
             eval_every,
             eval_episodes,
             stop_after,
@@ -183,8 +253,7 @@ fn main() -> Result<()> {
                     out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned())
                 });
                 let mut cfg = RunConfig::paper(&id, &reward, steps, seed);
-                cfg.net.base_width = width;
-                cfg.net.trunk_depth = depth;
+                net.apply(&mut cfg);
                 cfg.dqn.batch_size = batch;
                 if !(lr > 0.0 && lr < 1.0 && (0.0..=1.0).contains(&epsilon_decay_fraction)) {
                     bail!("--lr must be in (0, 1) and --epsilon-decay-fraction in [0, 1]");
@@ -192,17 +261,7 @@ fn main() -> Result<()> {
                 cfg.lr.base_lr = lr;
                 cfg.epsilon.steps = (steps as f64 * epsilon_decay_fraction).round() as u64;
                 cfg.checkpoint_every = checkpoint_every;
-                cfg.env = match env.as_str() {
-                    "sim" => EnvSpec::Sim {
-                        scenario,
-                        // Absolute, so `--resume` works from any directory.
-                        calibration: calibration
-                            .canonicalize()
-                            .with_context(|| format!("calibration {}", calibration.display()))?,
-                    },
-                    "synthetic" => EnvSpec::Synthetic { blocks },
-                    other => bail!("unknown --env '{other}' (sim or synthetic)"),
-                };
+                cfg.env = env.spec()?;
                 cfg.eval_every = eval_every;
                 cfg.eval_episodes = eval_episodes;
                 Trainer::create(cfg, &out).with_context(|| format!("creating run {}", out.display()))?
@@ -223,6 +282,33 @@ fn main() -> Result<()> {
                 s.session_steps as f64 / s.wall_s.max(1e-9),
                 s.last_checkpoint.map_or_else(|| "none".to_owned(), |p| p.display().to_string())
             );
+        }
+        Command::Bench { steps, warmup, net, env, batch, summarize, label, out } => {
+            let (dir, _scratch) = match summarize {
+                Some(dir) => (dir, None),
+                None => {
+                    let scratch = tempfile::tempdir().context("scratch run directory")?;
+                    let mut cfg = RunConfig::paper("bench", "binary", steps, 1);
+                    net.apply(&mut cfg);
+                    cfg.dqn.batch_size = batch;
+                    cfg.env = env.spec()?;
+                    // Checkpoints and evaluations are not steps; the final checkpoint
+                    // comes after the last measured step.
+                    cfg.checkpoint_every = steps.max(1);
+                    cfg.learn_start = batch;
+                    let dir = scratch.path().join("run");
+                    let mut trainer = Trainer::create(cfg, &dir).context("creating the bench run")?;
+                    trainer.progress = true;
+                    trainer.run(None)?;
+                    (dir, Some(scratch))
+                }
+            };
+            let report = hpsg_train::bench::summarize(&dir, warmup, &label)?;
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let md = hpsg_train::bench::markdown(&report);
+            std::fs::write(out.join(format!("{label}.md")), &md)?;
+            std::fs::write(out.join(format!("{label}.json")), serde_json::to_vec_pretty(&report)?)?;
+            print!("{md}");
         }
         Command::Export { checkpoint, out } => export_checkpoint(&checkpoint, &out)?,
         Command::Curves { run } => {

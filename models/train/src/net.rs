@@ -40,12 +40,24 @@ pub struct QNetConfig {
     pub output_stride: usize,
     /// Number of 3x3 trunk convolutions at full width (alternating dilation 1 and 2).
     pub trunk_depth: usize,
+    /// Batch norm after each convolution (trained in batch-statistics mode). Without it
+    /// each convolution has a bias and the net is purely local: an output cell depends
+    /// only on the [`Self::receptive_field`] around it, which lets the learner train on
+    /// crops around the executed action with exactly the gradient of the full image (see
+    /// `crate::dqn`). Runs from before this option had batch norm.
+    #[serde(default = "yes")]
+    pub batch_norm: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl Default for QNetConfig {
-    /// The reference net's shape: base width 8, stride 8, two trunk layers (~25 k parameters).
+    /// The reference net's shape: base width 8, stride 8, two trunk layers (~25 k
+    /// parameters), with batch norm.
     fn default() -> Self {
-        Self { base_width: 8, output_stride: 8, trunk_depth: 2 }
+        Self { base_width: 8, output_stride: 8, trunk_depth: 2, batch_norm: true }
     }
 }
 
@@ -79,6 +91,16 @@ impl QNetConfig {
         v
     }
 
+    /// Side, in input pixels, of the square an output cell depends on.
+    pub fn receptive_field(&self) -> usize {
+        let (mut rf, mut jump) = (1, 1);
+        for (_, _, stride, dilation) in self.blocks() {
+            rf += 2 * dilation * jump;
+            jump *= stride;
+        }
+        rf
+    }
+
     /// Channels entering the head.
     pub fn head_channels(&self) -> usize {
         self.blocks().last().map_or(INPUT_CHANNELS, |b| b.1)
@@ -92,8 +114,8 @@ impl QNetConfig {
             .blocks()
             .into_iter()
             .map(|(i, o, s, d)| ConvBlock {
-                conv: conv(&mut rng, [i, o], 3, s, d, false, device),
-                bn: BatchNormConfig::new(o).init(device),
+                conv: conv(&mut rng, [i, o], 3, s, d, !self.batch_norm, device),
+                bn: self.batch_norm.then(|| BatchNormConfig::new(o).init(device)),
             })
             .collect();
         let head = conv(&mut rng, [self.head_channels(), 1], 1, 1, 1, true, device);
@@ -132,11 +154,11 @@ fn conv(
     c
 }
 
-/// Conv + batch norm + ReLU.
+/// Conv + batch norm (or a bias) + ReLU.
 #[derive(Module, Debug)]
 pub struct ConvBlock {
     conv: Conv2d,
-    bn: BatchNorm,
+    bn: Option<BatchNorm>,
 }
 
 /// The Q network. `forward`: `[N, 4, P, P]` → `[N, 1, P/stride, P/stride]`.
@@ -151,7 +173,11 @@ impl QNet {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut x = x;
         for b in &self.blocks {
-            x = relu(b.bn.forward(b.conv.forward(x)));
+            let y = b.conv.forward(x);
+            x = relu(match &b.bn {
+                Some(bn) => bn.forward(y),
+                None => y,
+            });
         }
         self.head.forward(x)
     }
@@ -180,7 +206,7 @@ mod tests {
     #[test]
     fn shapes_and_determinism() {
         let device = Device::flex();
-        let cfg = QNetConfig { base_width: 2, output_stride: 8, trunk_depth: 2 };
+        let cfg = QNetConfig { base_width: 2, output_stride: 8, trunk_depth: 2, batch_norm: true };
         let a = cfg.init(3, &device).unwrap();
         let b = cfg.init(3, &device).unwrap();
         assert_eq!(flat_params(&a), flat_params(&b));
@@ -192,6 +218,8 @@ mod tests {
             s4.init(1, &device).unwrap().valid().forward(Tensor::zeros([1, 4, 64, 64], &device)).dims(),
             [1, 1, 16, 16]
         );
-        assert!(QNetConfig { output_stride: 16, ..cfg }.init(0, &device).is_err());
+        assert!(QNetConfig { output_stride: 16, ..cfg.clone() }.init(0, &device).is_err());
+        assert_eq!(cfg.receptive_field(), 63);
+        assert_eq!(QNetConfig { trunk_depth: 4, ..cfg }.receptive_field(), 111);
     }
 }

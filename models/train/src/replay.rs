@@ -63,12 +63,13 @@ impl ReplayBuffer {
     }
 
     /// Adds a transition, evicting the oldest when full.
-    pub fn push(&mut self, t: Transition) {
+    pub fn push(&mut self, t: Transition) -> Result<(), TrainError> {
         if self.items.len() == self.capacity {
             self.items.pop_front();
         }
         self.items.push_back(t);
         self.pushed += 1;
+        Ok(())
     }
 
     /// `n` indices drawn uniformly with replacement (empty if the buffer is).
@@ -204,7 +205,7 @@ mod tests {
     fn ring_save_load_and_sampling() {
         let mut b = ReplayBuffer::new(3);
         for i in 0..5 {
-            b.push(t(i));
+            b.push(t(i)).unwrap();
         }
         assert_eq!((b.len(), b.pushed()), (3, 5));
         assert_eq!(b.get(0).unwrap().reward, 2.0);

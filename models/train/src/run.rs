@@ -39,16 +39,17 @@ use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_models::contract::Provenance;
-use hpsg_models::select::{GraspAction, SelectionMode};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
+use hpsg_models::select::GraspAction;
 use serde::{Deserialize, Serialize};
 
-use crate::dqn::{Agent, DqnConfig, Geometry};
-use crate::env::{EpisodeRules, GraspEnv, SyntheticBlocks};
+use crate::actor::{Actor, PolicyFeed, PolicySchedule};
+use crate::dqn::{Agent, DqnConfig, Geometry, LearnTimes};
+use crate::engine::PolicySnapshot;
+use crate::env::{EnvTimings, EpisodeRules, GraspEnv, SyntheticBlocks};
 use crate::error::TrainError;
+use crate::learner::Learner;
 use crate::net::{QNet, QNetConfig};
-use crate::replay::{ReplayBuffer, Transition};
+use crate::replay::ReplayBuffer;
 use crate::reward::{Reward, reward_by_name};
 use crate::schedule::{CosineWarmRestarts, EpsilonSchedule};
 
@@ -108,6 +109,14 @@ pub struct RunConfig {
     /// Episodes per evaluation (fixed seeds, the same every time).
     #[serde(default)]
     pub eval_episodes: u64,
+    /// Largest lag of the acting policy behind the learner, in learning steps (>= 1; see
+    /// [`crate::actor`]). Runs from before the threaded loop have none and get 1.
+    #[serde(default = "one")]
+    pub policy_lag: u64,
+}
+
+fn one() -> u64 {
+    1
 }
 
 impl RunConfig {
@@ -119,8 +128,10 @@ impl RunConfig {
             seed,
             steps,
             reward: reward.to_owned(),
-            net: QNetConfig::default(),
-            dqn: DqnConfig::default(),
+            // No batch norm, learning on crops: the learning step costs a tenth of a
+            // full-image one with exactly its gradient (crate::dqn).
+            net: QNetConfig { batch_norm: false, ..QNetConfig::default() },
+            dqn: DqnConfig { learn_crop: true, ..DqnConfig::default() },
             geometry: Geometry::CELL,
             lr: CosineWarmRestarts::PAPER,
             // The paper decays 0.5 -> 0.1; over the first half of the run here.
@@ -132,14 +143,20 @@ impl RunConfig {
             env: EnvSpec::Synthetic { blocks: 10 },
             eval_every: 0,
             eval_episodes: 10,
+            policy_lag: 4,
         }
+    }
+
+    /// Which policy versions the learner publishes and which one acts at each step.
+    pub fn schedule(&self) -> PolicySchedule {
+        PolicySchedule { lag: self.policy_lag, eval_every: self.eval_every }
     }
 
     fn validate(&self) -> Result<(), TrainError> {
         self.net.validate()?;
         reward_by_name(&self.reward)?;
-        if self.checkpoint_every == 0 || self.replay_capacity == 0 {
-            return Err(TrainError::Config("checkpoint_every and replay_capacity must be >= 1".into()));
+        if self.checkpoint_every == 0 || self.replay_capacity == 0 || self.policy_lag == 0 {
+            return Err(TrainError::Config("checkpoint_every, replay_capacity and policy_lag must be >= 1".into()));
         }
         if self.run_id.trim().is_empty() {
             return Err(TrainError::Config("run id must not be empty".into()));
@@ -173,6 +190,50 @@ pub struct StepMetrics {
     pub env_s: f64,
     /// Wall time of the learning update, seconds.
     pub learn_s: f64,
+    /// Policy version that acted (env steps whose learning it includes).
+    #[serde(default)]
+    pub policy_version: u64,
+    /// Time the actor waited for that policy from the learner, seconds.
+    #[serde(default)]
+    pub wait_s: f64,
+    /// The env step by part.
+    #[serde(default)]
+    pub parts: EnvParts,
+    /// The learning step by part.
+    #[serde(default)]
+    pub learn: LearnTimes,
+    /// When the learner finished the step, seconds since this session started.
+    #[serde(default)]
+    pub done_at_s: f64,
+}
+
+/// Wall time of the parts of one env step, seconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct EnvParts {
+    /// Rendering the camera (both observations of the step: state and next state).
+    pub render_s: f64,
+    /// Frame validation and heightmap projection.
+    pub heightmap_s: f64,
+    /// Acting: the policy's forward pass (ONNX Runtime) and the exploration rule.
+    pub act_s: f64,
+    /// Planning the grasp (IK of every waypoint, the envelope).
+    pub plan_s: f64,
+    /// Executing the grasp primitive in the simulator.
+    pub primitive_s: f64,
+}
+
+impl EnvParts {
+    /// Adds an observation's render and heightmap times.
+    pub fn add_observation(&mut self, t: EnvTimings) {
+        self.render_s += t.render_s;
+        self.heightmap_s += t.heightmap_s;
+    }
+
+    /// Adds an executed step's planning and primitive times.
+    pub fn add_execution(&mut self, t: EnvTimings) {
+        self.plan_s += t.plan_s;
+        self.primitive_s += t.primitive_s;
+    }
 }
 
 /// One line of `eval.jsonl`: greedy (ε = 0) episodes with the current online net, the
@@ -277,6 +338,8 @@ pub struct Trainer {
     reward: Box<dyn Reward>,
     replay: ReplayBuffer,
     state: RunState,
+    /// Policy snapshots the actor starts with (version 0, or those of a checkpoint).
+    known: Vec<PolicySnapshot>,
     /// Print a progress bar (off in tests).
     pub progress: bool,
     /// Set (e.g. by a SIGINT/SIGTERM handler) to stop after the current step with a
@@ -309,6 +372,9 @@ fn make_env(cfg: &RunConfig) -> Result<Box<dyn GraspEnv>, TrainError> {
     }
 }
 
+/// File of the acting policy in a checkpoint (the version the actor resumes with).
+const ACTING_POLICY: &str = "acting.onnx";
+
 impl Trainer {
     /// Starts a new run in `dir` (created; must not already hold a run).
     pub fn create(cfg: RunConfig, dir: &Path) -> Result<Self, TrainError> {
@@ -327,7 +393,8 @@ impl Trainer {
         env.reset(mix(cfg.seed, 0, 2))?;
         let replay = ReplayBuffer::new(cfg.replay_capacity);
         let state = RunState { step: 0, learn_steps: 0, episode: 0, episode_actions: Vec::new() };
-        Self::assemble(cfg, dir, agent, env, replay, state)
+        let known = vec![agent.snapshot(0)?];
+        Self::assemble(cfg, dir, agent, env, replay, state, known)
     }
 
     /// The trainer of `create` and `resume`, from its parts.
@@ -338,6 +405,7 @@ impl Trainer {
         env: Box<dyn GraspEnv>,
         replay: ReplayBuffer,
         state: RunState,
+        known: Vec<PolicySnapshot>,
     ) -> Result<Self, TrainError> {
         Ok(Self {
             reward: reward_by_name(&cfg.reward)?,
@@ -347,6 +415,7 @@ impl Trainer {
             cfg,
             agent,
             env,
+            known,
             progress: false,
             stop: None,
         })
@@ -366,13 +435,22 @@ impl Trainer {
         let state: RunState = parse(&ck.join("state.json"))?;
         let mut agent = Agent::new(cfg.net.clone(), cfg.dqn.clone(), cfg.geometry, cfg.seed)?;
         let online = load_net(&cfg.net, &ck.join("online.bpk"), agent.train_device())?;
-        let target = load_net(&cfg.net, &ck.join("target.bpk"), agent.infer_device())?.valid();
+        let target = load_net(&cfg.net, &ck.join("target.bpk"), &burn::tensor::Device::flex())?.valid();
         let optim = AdamConfig::new()
             .with_epsilon(cfg.dqn.adam_epsilon)
             .init()
             .from_bytes(Bytes::from_bytes_vec(read(&ck.join("optim.bpk"))?))
             .map_err(record_err)?;
-        agent.restore(online, target, optim, state.learn_steps);
+        agent.restore(online, target, optim, state.learn_steps)?;
+        // The actor resumes with the version it would have acted with at this step; if the
+        // learner had already published the checkpoint step's own version, it is the
+        // online net as saved.
+        let schedule = cfg.schedule();
+        let acting = schedule.acting_version(state.step);
+        let mut known = vec![PolicySnapshot::load(&ck.join(ACTING_POLICY), acting)?];
+        if state.step > acting && schedule.publishes(state.step) {
+            known.push(agent.snapshot(state.step)?);
+        }
         let replay = ReplayBuffer::load(&ck.join("replay.bin"))?;
         let mut env = make_env(&cfg)?;
         env.reset(mix(cfg.seed, state.episode, 2))?;
@@ -385,7 +463,7 @@ impl Trainer {
         }
         truncate_metrics(&dir.join("metrics.jsonl"), state.step)?;
         truncate_evals(&dir.join("eval.jsonl"), state.step)?;
-        Self::assemble(cfg, dir, agent, env, replay, state)
+        Self::assemble(cfg, dir, agent, env, replay, state, known)
     }
 
     /// The run's configuration.
@@ -404,7 +482,8 @@ impl Trainer {
     }
 
     /// Runs until `cfg.steps` steps are done, or `stop_after` steps of this session
-    /// (a simulated interruption, for tests and time-boxed sessions).
+    /// (a simulated interruption, for tests and time-boxed sessions): the actor on this
+    /// thread, the learner on a second one (see [`crate::actor`]).
     pub fn run(&mut self, stop_after: Option<u64>) -> Result<RunSummary, TrainError> {
         let start = Instant::now();
         let first = self.state.step;
@@ -422,171 +501,56 @@ impl Trainer {
         } else {
             indicatif::ProgressBar::hidden()
         };
-        let metrics_path = self.dir.join("metrics.jsonl");
-        let mut metrics = std::fs::OpenOptions::new()
-            .append(true)
-            .open(&metrics_path)
-            .map_err(|e| TrainError::io(&metrics_path, e))?;
-        let size = self.cfg.geometry.heightmap_size;
-        let (mut hm, mut next) = (Heightmap::new(size), Heightmap::new(size));
-        let mut last_checkpoint = None;
-        let (mut successes, mut recent_loss) = (0u64, None);
-        while self.state.step < end {
-            if self.stop.as_ref().is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed)) {
-                // The step may already have its checkpoint (a checkpoint step, or a resume
-                // that is stopped at once); otherwise write one now.
-                let here = self.dir.join("checkpoints").join(checkpoint_name(self.state.step));
-                if here.is_dir() {
-                    last_checkpoint = Some(here);
-                } else {
-                    metrics.flush().map_err(|e| TrainError::io(&metrics_path, e))?;
-                    last_checkpoint = Some(self.checkpoint()?);
-                    self.write_curves()?;
-                }
-                tracing::warn!(step = self.state.step, "stop requested: checkpoint written, resume with --resume");
-                break;
-            }
-            let step = self.state.step;
-            let t0 = Instant::now();
-            self.env.observe(&mut hm)?;
-            let epsilon = self.cfg.epsilon.epsilon(step);
-            let Some(sel) = self.agent.act(&hm, epsilon, mix(self.cfg.seed, step, 0))? else {
-                return Err(TrainError::Env(format!("step {step}: every cell of the heightmap is masked")));
+        let schedule = self.cfg.schedule();
+        // At most `lag` steps can be in flight (the actor waits for the policy of each
+        // step), plus the evaluation and checkpoint messages around them.
+        let (to_learner, from_actor) = crossbeam_channel::bounded(self.cfg.policy_lag as usize + 4);
+        let (policies, feed_rx) = crossbeam_channel::unbounded();
+        let cfg = &self.cfg;
+        let learner = Learner {
+            cfg,
+            dir: &self.dir,
+            agent: &mut self.agent,
+            replay: &mut self.replay,
+            schedule,
+            history: self.known.iter().cloned().collect(),
+            bar,
+        };
+        let make = || make_env(cfg);
+        let actor = Actor {
+            cfg,
+            env: self.env.as_mut(),
+            make_env: &make,
+            reward: self.reward.as_ref(),
+            state: &mut self.state,
+            schedule,
+            feed: PolicyFeed::new(feed_rx, self.known.drain(..)),
+            stop: self.stop.as_deref(),
+        };
+        let (acted, learned) = std::thread::scope(|scope| {
+            let learner = std::thread::Builder::new()
+                .name("learner".into())
+                .spawn_scoped(scope, move || learner.run(from_actor, policies));
+            let acted = actor.run(end, &to_learner);
+            // Closing the channel ends the learner once it has processed everything.
+            drop(to_learner);
+            let learned = match learner {
+                Ok(handle) => handle.join().unwrap_or(Err(TrainError::LearnerGone)),
+                Err(e) => Err(TrainError::Config(format!("cannot start the learner thread: {e}"))),
             };
-            let result = self.env.step(&sel.action.action)?;
-            let reward = self.reward.reward(&result.outcome);
-            if result.done {
-                next.clone_from(&hm);
-            } else {
-                self.env.observe(&mut next)?;
-            }
-            let env_s = t0.elapsed().as_secs_f64();
-            self.replay.push(Transition {
-                state: hm.clone(),
-                action: sel.action.action,
-                reward,
-                next_state: next.clone(),
-                done: result.done,
-            });
-            self.state.episode_actions.push((sel.action.action.rotation, sel.action.action.row, sel.action.action.col));
-
-            let t1 = Instant::now();
-            let lr = self.cfg.lr.lr(self.agent.learn_steps());
-            let mut loss = None;
-            if self.replay.len() >= self.cfg.learn_start {
-                let mut rng = ChaCha8Rng::seed_from_u64(mix(self.cfg.seed, step, 1));
-                let idx = self.replay.sample_indices(self.cfg.dqn.batch_size, &mut rng);
-                let stats = self.agent.learn(&self.replay, &idx, lr)?;
-                loss = Some(stats.loss);
-                recent_loss = Some(stats.loss);
-            }
-            self.state.learn_steps = self.agent.learn_steps();
-            let line = StepMetrics {
-                step,
-                episode: self.state.episode,
-                loss,
-                reward,
-                success: result.outcome.success,
-                collision: result.outcome.collision,
-                epsilon,
-                lr,
-                explored: sel.mode != SelectionMode::Greedy,
-                env_s,
-                learn_s: t1.elapsed().as_secs_f64(),
-            };
-            let mut text = serde_json::to_string(&line).unwrap_or_default();
-            text.push('\n');
-            metrics.write_all(text.as_bytes()).map_err(|e| TrainError::io(&metrics_path, e))?;
-            successes += u64::from(result.outcome.success);
-
-            if result.done {
-                self.state.episode += 1;
-                self.state.episode_actions.clear();
-                self.env.reset(mix(self.cfg.seed, self.state.episode, 2))?;
-            }
-            self.state.step += 1;
-            if self.cfg.eval_every > 0 && self.state.step.is_multiple_of(self.cfg.eval_every) {
-                let e = self.evaluate()?;
-                append_line(&self.dir.join("eval.jsonl"), &e)?;
-            }
-            if self.state.step.is_multiple_of(self.cfg.checkpoint_every) || self.state.step == self.cfg.steps {
-                metrics.flush().map_err(|e| TrainError::io(&metrics_path, e))?;
-                last_checkpoint = Some(self.checkpoint()?);
-                self.write_curves()?;
-            }
-            bar.set_position(self.state.step);
-            let done_here = self.state.step - first;
-            bar.set_message(format!(
-                "loss {} success {:.0}%",
-                recent_loss.map_or("-".to_owned(), |l: f32| format!("{l:.4}")),
-                100.0 * successes as f64 / done_here.max(1) as f64
-            ));
-        }
-        bar.finish_and_clear();
+            (acted, learned)
+        });
+        // The learner's error is the cause when the actor only saw it go.
+        let learned = learned?;
+        acted?;
+        // The snapshots the next `run` call starts from.
+        let needed = schedule.acting_version(self.state.step);
+        self.known = learned.history.into_iter().filter(|s| s.version >= needed).collect();
         Ok(RunSummary {
             steps_done: self.state.step,
             session_steps: self.state.step - first,
             wall_s: start.elapsed().as_secs_f64(),
-            last_checkpoint,
-        })
-    }
-
-    /// Writes a checkpoint of the current state; returns its directory.
-    pub fn checkpoint(&self) -> Result<PathBuf, TrainError> {
-        let root = self.dir.join("checkpoints");
-        let name = checkpoint_name(self.state.step);
-        let tmp = root.join(format!("{name}.tmp"));
-        let _ = std::fs::remove_dir_all(&tmp);
-        std::fs::create_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
-        save_net(self.agent.online(), &tmp.join("online.bpk"))?;
-        save_net(self.agent.target(), &tmp.join("target.bpk"))?;
-        let optim = self.agent.optimizer().into_bytes().map_err(record_err)?;
-        write(&tmp.join("optim.bpk"), &optim)?;
-        self.replay.save(&tmp.join("replay.bin"))?;
-        write(&tmp.join("state.json"), &json(&self.state))?;
-        let dst = root.join(&name);
-        let _ = std::fs::remove_dir_all(&dst);
-        std::fs::rename(&tmp, &dst).map_err(|e| TrainError::io(&dst, e))?;
-        write(&root.join("latest"), name.as_bytes())?;
-        prune_replays(&root, KEEP_REPLAYS)?;
-        Ok(dst)
-    }
-
-    /// Runs `eval_episodes` greedy episodes (seeds independent of training) and returns
-    /// the paper's metrics. An episode counts as complete when the environment reports it
-    /// done before its attempt limit with nothing left to grasp.
-    pub fn evaluate(&mut self) -> Result<EvalMetrics, TrainError> {
-        let mut env = make_env(&self.cfg)?;
-        let mut hm = Heightmap::new(self.cfg.geometry.heightmap_size);
-        let (mut attempts, mut successes, mut collisions, mut completed) = (0u64, 0u64, 0u64, 0u64);
-        for k in 0..self.cfg.eval_episodes {
-            env.reset(mix(self.cfg.seed, k, 3))?;
-            let mut episode_attempts = 0u32;
-            loop {
-                env.observe(&mut hm)?;
-                let Some(sel) = self.agent.act(&hm, 0.0, 0)? else { break };
-                let r = env.step(&sel.action.action)?;
-                episode_attempts += 1;
-                attempts += 1;
-                successes += u64::from(r.outcome.success);
-                collisions += u64::from(r.outcome.collision);
-                if r.done {
-                    completed += u64::from(env.is_cleared());
-                    break;
-                }
-                if episode_attempts >= self.cfg.rules.max_attempts {
-                    break;
-                }
-            }
-        }
-        let rate = |n: u64, d: u64| if d == 0 { 0.0 } else { n as f64 / d as f64 };
-        Ok(EvalMetrics {
-            step: self.state.step,
-            episodes: self.cfg.eval_episodes,
-            attempts,
-            grasp_success_rate: rate(successes, attempts),
-            completion_rate: rate(completed, self.cfg.eval_episodes),
-            collision_rate: rate(collisions, attempts),
+            last_checkpoint: learned.last_checkpoint,
         })
     }
 
@@ -604,6 +568,35 @@ impl Trainer {
             dataset_hash: "none".to_owned(),
         })
     }
+}
+
+/// Writes the checkpoint of `state` (every step before `state.step` learned); returns its
+/// directory. Written under a temporary name and renamed when complete.
+pub fn write_checkpoint(
+    dir: &Path,
+    agent: &Agent,
+    replay: &ReplayBuffer,
+    state: &RunState,
+    acting: &PolicySnapshot,
+) -> Result<PathBuf, TrainError> {
+    let root = dir.join("checkpoints");
+    let name = checkpoint_name(state.step);
+    let tmp = root.join(format!("{name}.tmp"));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
+    save_net(agent.online(), &tmp.join("online.bpk"))?;
+    save_net(agent.target(), &tmp.join("target.bpk"))?;
+    let optim = agent.optimizer().into_bytes().map_err(record_err)?;
+    write(&tmp.join("optim.bpk"), &optim)?;
+    replay.save(&tmp.join("replay.bin"))?;
+    acting.save(&tmp.join(ACTING_POLICY))?;
+    write(&tmp.join("state.json"), &json(state))?;
+    let dst = root.join(&name);
+    let _ = std::fs::remove_dir_all(&dst);
+    std::fs::rename(&tmp, &dst).map_err(|e| TrainError::io(&dst, e))?;
+    write(&root.join("latest"), name.as_bytes())?;
+    prune_replays(&root, KEEP_REPLAYS)?;
+    Ok(dst)
 }
 
 /// Checkpoints that keep their replay buffer (the newest ones). Only resume needs the
@@ -651,7 +644,7 @@ pub fn write_run_curves(dir: &Path) -> Result<(), TrainError> {
     crate::curves::write_curves_svg(&metrics, &evals, 50, &dir.join("curves.svg"))
 }
 
-fn append_line<T: Serialize>(path: &Path, v: &T) -> Result<(), TrainError> {
+pub(crate) fn append_line<T: Serialize>(path: &Path, v: &T) -> Result<(), TrainError> {
     let mut f =
         std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(|e| TrainError::io(path, e))?;
     let mut text = serde_json::to_string(v).unwrap_or_default();

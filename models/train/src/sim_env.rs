@@ -23,6 +23,7 @@
 //! reproduces it (the trainer relies on this, see `crate::run`).
 
 use std::path::Path;
+use std::time::Instant;
 
 use hpsg_calib::config::Calibration;
 use hpsg_calib::grasp::{GraspAction, plan_action};
@@ -34,7 +35,7 @@ use hpsg_hal::frame::{FrameLimits, FrameValidator, RgbdFrame, monotonic_now_ns};
 use hpsg_sim::env::{EnvConfig, EpisodeStatus, SimEnv};
 use hpsg_sim::{HOME_JOINTS, Scenario};
 
-use crate::env::{EpisodeRules, GraspEnv, StepResult};
+use crate::env::{EnvTimings, EpisodeRules, GraspEnv, StepResult};
 use crate::error::TrainError;
 use crate::reward::GraspOutcome;
 
@@ -65,6 +66,7 @@ pub struct SimGraspEnv {
     unchanged: u32,
     /// Counters since construction.
     pub counters: SimEnvCounters,
+    timings: EnvTimings,
 }
 
 impl std::fmt::Debug for SimGraspEnv {
@@ -112,6 +114,7 @@ impl SimGraspEnv {
             attempts: 0,
             unchanged: 0,
             counters: SimEnvCounters::default(),
+            timings: EnvTimings::default(),
         })
     }
 
@@ -157,7 +160,9 @@ impl GraspEnv for SimGraspEnv {
     }
 
     fn observe(&mut self, hm: &mut Heightmap) -> Result<(), TrainError> {
+        let t0 = Instant::now();
         self.env.observe(&mut self.frame).map_err(env_err("rendering the camera"))?;
+        let t1 = Instant::now();
         // observe() leaves sequencing to a publisher; the validator wants it increasing.
         self.sequence += 1;
         self.frame.header.sequence = self.sequence;
@@ -170,6 +175,8 @@ impl GraspEnv for SimGraspEnv {
             .map_err(|e| TrainError::Env(format!("rendered frame does not match the calibration: {e}")))?;
         hm.clone_from(&self.seen);
         self.observed = true;
+        self.timings.render_s = (t1 - t0).as_secs_f64();
+        self.timings.heightmap_s = t1.elapsed().as_secs_f64();
         Ok(())
     }
 
@@ -182,7 +189,11 @@ impl GraspEnv for SimGraspEnv {
             TrainError::Env(format!("action cell ({}, {}) outside the heightmap", action.row, action.col))
         })?;
         let distance_m = self.nearest_object_m(cx, cy);
-        let plan = match plan_action(&self.calibration, &self.seen, ga, &HOME_JOINTS, &self.primitive) {
+        let t0 = Instant::now();
+        let planned = plan_action(&self.calibration, &self.seen, ga, &HOME_JOINTS, &self.primitive);
+        self.timings.plan_s = t0.elapsed().as_secs_f64();
+        self.timings.primitive_s = 0.0;
+        let plan = match planned {
             Ok(plan) => plan,
             Err(e) => {
                 tracing::debug!(?action, "grasp refused by the planner, not executed: {e}");
@@ -195,7 +206,9 @@ impl GraspEnv for SimGraspEnv {
                 }));
             }
         };
+        let t1 = Instant::now();
         let attempt = self.env.execute_grasp(&plan, &self.guard).map_err(env_err("executing the grasp"))?;
+        self.timings.primitive_s = t1.elapsed().as_secs_f64();
         self.counters.executed += 1;
         let record = &attempt.record;
         Ok(self.finish(GraspOutcome {
@@ -208,5 +221,9 @@ impl GraspEnv for SimGraspEnv {
 
     fn is_cleared(&self) -> bool {
         self.env.episode().status == EpisodeStatus::Cleared || self.env.objects_remaining() == 0
+    }
+
+    fn timings(&self) -> EnvTimings {
+        self.timings
     }
 }

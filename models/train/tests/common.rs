@@ -1,5 +1,5 @@
-//! Shared helpers: a tiny run (32x32 heightmaps padded to 48, width-2 net) that trains in
-//! well under a second per step.
+//! Shared helpers: a tiny run (the cell's geometry, which the in-training ONNX models must
+//! meet, with a width-2 net learning on crops) that trains in a fraction of a second per step.
 
 #![allow(dead_code)]
 
@@ -11,10 +11,10 @@ use hpsg_train::schedule::{CosineWarmRestarts, EpsilonSchedule};
 pub fn tiny_config(steps: u64, seed: u64) -> RunConfig {
     let mut cfg = RunConfig::paper("tiny", "binary", steps, seed);
     cfg.net.base_width = 2;
-    cfg.geometry = Geometry { heightmap_size: 32, padded_size: 48 };
+    cfg.geometry = Geometry::CELL;
     cfg.dqn.batch_size = 4;
     cfg.dqn.target_update = 10;
-    cfg.dqn.explore_min_cells = 3;
+    cfg.dqn.explore_min_cells = 10;
     cfg.lr = CosineWarmRestarts { base_lr: 1e-3, min_lr: 1e-4, t0: 50, t_mult: 4 };
     cfg.epsilon = EpsilonSchedule { start: 0.5, end: 0.1, steps };
     cfg.replay_capacity = 64;

@@ -22,9 +22,10 @@ fn provenance() -> Provenance {
 #[test]
 fn export_meets_contract_and_matches_ort() {
     for width in [4, 8] {
-        parity(QNetConfig { base_width: width, output_stride: 8, trunk_depth: 2 });
+        parity(QNetConfig { base_width: width, output_stride: 8, trunk_depth: 2, batch_norm: true });
     }
-    parity(QNetConfig { base_width: 4, output_stride: 4, trunk_depth: 3 });
+    parity(QNetConfig { base_width: 4, output_stride: 4, trunk_depth: 3, batch_norm: true });
+    parity(QNetConfig { base_width: 4, output_stride: 8, trunk_depth: 2, batch_norm: false });
 }
 
 fn parity(net_cfg: QNetConfig) {

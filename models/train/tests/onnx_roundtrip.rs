@@ -23,7 +23,7 @@ fn contract(step: u64) -> ModelContract {
     policy_contract(&NET, provenance)
 }
 
-const NET: QNetConfig = QNetConfig { base_width: 4, output_stride: 8, trunk_depth: 2 };
+const NET: QNetConfig = QNetConfig { base_width: 4, output_stride: 8, trunk_depth: 2, batch_norm: true };
 
 /// burn-onnx's file for a seeded network, as burn-onnx wrote it.
 fn burn_export() -> (hpsg_train::net::QNet, Vec<u8>) {

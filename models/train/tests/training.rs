@@ -15,22 +15,60 @@ fn metrics(dir: &std::path::Path) -> Vec<StepMetrics> {
 }
 
 #[test]
-fn short_run_loss_decreases() {
+fn short_run_logs_finite_losses_and_writes_its_files() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = common::tiny_config(48, 5);
     cfg.checkpoint_every = 1000;
     let mut t = Trainer::create(cfg, dir.path()).unwrap();
     let s = t.run(None).unwrap();
     assert_eq!(s.steps_done, 48);
-    let losses: Vec<f32> = metrics(dir.path()).iter().filter_map(|m| m.loss).collect();
+    let m = metrics(dir.path());
+    let losses: Vec<f32> = m.iter().filter_map(|m| m.loss).collect();
     assert!(losses.len() >= 40 && losses.iter().all(|l| l.is_finite()));
-    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
-    let (first, last) = (mean(&losses[..10]), mean(&losses[losses.len() - 10..]));
-    eprintln!("loss: first 10 mean {first:.5}, last 10 mean {last:.5}");
-    assert!(last < first, "loss should decrease: first {first}, last {last}");
+    // The actor acted with the published versions, at most `policy_lag` steps behind.
+    let lag = t.config().policy_lag;
+    assert!(m.iter().all(|m| m.step == 0 || (m.policy_version < m.step && m.step - m.policy_version <= lag)));
+    assert!(m.iter().any(|m| m.policy_version > 0));
     // The final checkpoint exists (the run's last step always checkpoints).
     assert!(dir.path().join("checkpoints/step-00000048/online.bpk").exists());
+    assert!(dir.path().join("checkpoints/step-00000048/acting.onnx").exists());
     assert!(std::fs::read(dir.path().join("curves.png")).unwrap().starts_with(b"\x89PNG"));
+}
+
+#[test]
+fn learning_steps_fit_a_fixed_minibatch() {
+    use hpsg_calib::heightmap::Heightmap;
+    use hpsg_train::dqn::{Agent, DqnConfig, Geometry};
+    use hpsg_train::env::{EpisodeRules, GraspEnv, SyntheticBlocks};
+    use hpsg_train::replay::{ReplayBuffer, Transition};
+    let cfg = common::tiny_config(1, 1);
+    // The target net stays fixed: the TD targets are constants the online net can fit.
+    let dqn = DqnConfig { target_update: 1000, ..cfg.dqn.clone() };
+    let mut agent = Agent::new(cfg.net.clone(), dqn, Geometry::CELL, 2).unwrap();
+    let mut env = SyntheticBlocks::new(224, 6, EpisodeRules::default()).unwrap();
+    env.reset(4).unwrap();
+    let mut replay = ReplayBuffer::new(8);
+    let mut hm = Heightmap::new(224);
+    for k in 0..4 {
+        env.observe(&mut hm).unwrap();
+        let action = hpsg_models::select::GraspAction { rotation: k, row: 40 + 30 * k, col: 100 };
+        replay
+            .push(Transition {
+                state: hm.clone(),
+                action,
+                reward: [1.0, 0.0, 1.0, 0.0][k],
+                next_state: hm.clone(),
+                done: true,
+            })
+            .unwrap();
+    }
+    let idx = [0, 1, 2, 3];
+    let first = agent.learn(&replay, &idx, 1e-3).unwrap().0.loss;
+    let mut last = first;
+    for _ in 0..40 {
+        last = agent.learn(&replay, &idx, 1e-3).unwrap().0.loss;
+    }
+    assert!(last < 0.5 * first, "40 steps on one minibatch: loss {first} -> {last}");
 }
 
 #[test]
