@@ -39,6 +39,21 @@ pub enum TrainError {
     /// A resumed run does not match its directory (different config, missing files).
     #[error("cannot resume: {0}")]
     Resume(String),
+    /// A slot of the replay ring file (see [`crate::replay`]) cannot give a resume the
+    /// transition it needs: the slot fails its CRC (a torn or damaged write, or one never
+    /// made) or holds another transition (overwritten: more than `slack` transitions were
+    /// pushed after the checkpoint).
+    #[error("{path}: replay slot {slot} (needed for transition {transition}): {reason}")]
+    ReplaySlot {
+        /// The ring file.
+        path: PathBuf,
+        /// The slot (0-based, after the header).
+        slot: u64,
+        /// The transition number (0-based over the run) the resume needs from it.
+        transition: u64,
+        /// What is wrong.
+        reason: String,
+    },
 }
 
 impl TrainError {
