@@ -8,13 +8,16 @@
 //!   eval.jsonl                  every `eval_every` steps: greedy episodes, the paper's 3 metrics
 //!   curves.png, curves.svg      loss / success / reward+eps moving averages, redrawn at checkpoints
 //!                               (the SVG with axes, labels and the evaluations)
+//!   replay.ring                 the replay buffer: a fixed-size ring file written in place
+//!                               (crate::replay), so a checkpoint costs one fdatasync
 //!   checkpoints/
 //!     latest                    name of the newest complete checkpoint
 //!     step-00000100/
 //!       online.bpk target.bpk   burnpack records of the two networks
 //!       optim.bpk               Adam state
-//!       replay.bin              the replay buffer (see crate::replay)
-//!       state.json              counters, the episode in progress, its seed and actions
+//!       acting.onnx             the policy version the actor acts with at this step
+//!       state.json              counters (transitions pushed to the ring included), the
+//!                               episode in progress, its seed and actions
 //! ```
 //!
 //! # Why resume is exact
@@ -23,7 +26,7 @@
 //! lives only in memory: the exploration coin of step `t` comes from `mix(seed, t)`, the
 //! minibatch of step `t` from `mix(seed, t, 1)`, the episode `k` scene from
 //! `mix(seed, k)`; the lr and ε schedules are closed forms. What cannot be derived (the
-//! weights, Adam's moments, the replay buffer) is in the checkpoint, and the episode in
+//! weights, Adam's moments, the acting policy, the replay buffer's count) is in the checkpoint, and the episode in
 //! progress is rebuilt by resetting the environment with its seed and replaying its
 //! actions (environments are deterministic, see [`crate::env`]). A checkpoint directory
 //! is written under a temporary name and renamed when complete, so a crash mid-write
@@ -49,7 +52,7 @@ use crate::env::{EnvTimings, EpisodeRules, GraspEnv, SyntheticBlocks};
 use crate::error::TrainError;
 use crate::learner::Learner;
 use crate::net::{QNet, QNetConfig};
-use crate::replay::ReplayBuffer;
+use crate::replay::{ReplayBuffer, RingSpec};
 use crate::reward::{Reward, reward_by_name};
 use crate::schedule::{CosineWarmRestarts, EpsilonSchedule};
 
@@ -144,6 +147,16 @@ impl RunConfig {
             eval_every: 0,
             eval_episodes: 10,
             policy_lag: 4,
+        }
+    }
+
+    /// The replay ring's layout: room for two checkpoint intervals beyond the capacity,
+    /// so the newest two checkpoints stay resumable (see crate::replay).
+    pub fn ring_spec(&self) -> RingSpec {
+        RingSpec {
+            capacity: self.replay_capacity,
+            slack: 2 * self.checkpoint_every as usize,
+            heightmap_size: self.geometry.heightmap_size,
         }
     }
 
@@ -265,6 +278,9 @@ pub struct RunState {
     pub episode: u64,
     /// Actions executed so far in the episode in progress, `(rotation, row, col)`.
     pub episode_actions: Vec<(usize, usize, usize)>,
+    /// Transitions in the replay ring when the checkpoint was written (its window).
+    #[serde(default)]
+    pub replay_pushed: u64,
 }
 
 /// Summary of a finished (or stopped) session.
@@ -374,6 +390,8 @@ fn make_env(cfg: &RunConfig) -> Result<Box<dyn GraspEnv>, TrainError> {
 
 /// File of the acting policy in a checkpoint (the version the actor resumes with).
 const ACTING_POLICY: &str = "acting.onnx";
+/// The replay ring in the run directory.
+pub const REPLAY_RING: &str = "replay.ring";
 
 impl Trainer {
     /// Starts a new run in `dir` (created; must not already hold a run).
@@ -391,8 +409,8 @@ impl Trainer {
         let agent = Agent::new(cfg.net.clone(), cfg.dqn.clone(), cfg.geometry, cfg.seed)?;
         let mut env = make_env(&cfg)?;
         env.reset(mix(cfg.seed, 0, 2))?;
-        let replay = ReplayBuffer::new(cfg.replay_capacity);
-        let state = RunState { step: 0, learn_steps: 0, episode: 0, episode_actions: Vec::new() };
+        let replay = ReplayBuffer::create(&dir.join(REPLAY_RING), cfg.ring_spec())?;
+        let state = RunState { step: 0, learn_steps: 0, episode: 0, episode_actions: Vec::new(), replay_pushed: 0 };
         let known = vec![agent.snapshot(0)?];
         Self::assemble(cfg, dir, agent, env, replay, state, known)
     }
@@ -451,7 +469,7 @@ impl Trainer {
         if state.step > acting && schedule.publishes(state.step) {
             known.push(agent.snapshot(state.step)?);
         }
-        let replay = ReplayBuffer::load(&ck.join("replay.bin"))?;
+        let replay = ReplayBuffer::open(&dir.join(REPLAY_RING), cfg.ring_spec(), state.replay_pushed)?;
         let mut env = make_env(&cfg)?;
         env.reset(mix(cfg.seed, state.episode, 2))?;
         // Replay exactly as it happened: each action was chosen on an observation, and an
@@ -579,6 +597,9 @@ pub fn write_checkpoint(
     state: &RunState,
     acting: &PolicySnapshot,
 ) -> Result<PathBuf, TrainError> {
+    // The ring's window must be on disk before a checkpoint names it.
+    replay.sync()?;
+    let state = RunState { replay_pushed: replay.pushed(), ..state.clone() };
     let root = dir.join("checkpoints");
     let name = checkpoint_name(state.step);
     let tmp = root.join(format!("{name}.tmp"));
@@ -588,44 +609,13 @@ pub fn write_checkpoint(
     save_net(agent.target(), &tmp.join("target.bpk"))?;
     let optim = agent.optimizer().into_bytes().map_err(record_err)?;
     write(&tmp.join("optim.bpk"), &optim)?;
-    replay.save(&tmp.join("replay.bin"))?;
     acting.save(&tmp.join(ACTING_POLICY))?;
-    write(&tmp.join("state.json"), &json(state))?;
+    write(&tmp.join("state.json"), &json(&state))?;
     let dst = root.join(&name);
     let _ = std::fs::remove_dir_all(&dst);
     std::fs::rename(&tmp, &dst).map_err(|e| TrainError::io(&dst, e))?;
     write(&root.join("latest"), name.as_bytes())?;
-    prune_replays(&root, KEEP_REPLAYS)?;
     Ok(dst)
-}
-
-/// Checkpoints that keep their replay buffer (the newest ones). Only resume needs the
-/// buffer, and it is by far the largest file (~0.8 MB per transition at 224x224: a
-/// 1000-transition buffer is 800 MB); older checkpoints keep weights, optimiser and
-/// state, so they can still be exported and evaluated.
-pub const KEEP_REPLAYS: usize = 2;
-
-/// Deletes `replay.bin` from all but the newest `keep` checkpoints in `root`.
-fn prune_replays(root: &Path, keep: usize) -> Result<(), TrainError> {
-    let mut steps: Vec<PathBuf> = std::fs::read_dir(root)
-        .map_err(|e| TrainError::io(root, e))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.is_dir()
-                && p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with("step-") && !n.ends_with(".tmp"))
-        })
-        .collect();
-    // Zero-padded step numbers: lexical order is step order.
-    steps.sort();
-    for dir in steps.iter().rev().skip(keep) {
-        let replay = dir.join("replay.bin");
-        if replay.exists() {
-            std::fs::remove_file(&replay).map_err(|e| TrainError::io(&replay, e))?;
-        }
-    }
-    Ok(())
 }
 
 /// Redraws `curves.png` and `curves.svg` in the run directory `dir` from `metrics.jsonl`

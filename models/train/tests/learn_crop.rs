@@ -29,7 +29,7 @@ fn crop_and_full_image_learning_steps_agree() {
     let geometry = Geometry::CELL;
     let net = QNetConfig { base_width: 4, output_stride: 8, trunk_depth: 2, batch_norm: false };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let mut replay = ReplayBuffer::new(16);
+    let mut replay = ReplayBuffer::in_memory(16);
     for k in 0..8 {
         // Actions near the edges too: there the crop is clamped to the map.
         let (row, col) = match k {

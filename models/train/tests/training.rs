@@ -47,7 +47,7 @@ fn learning_steps_fit_a_fixed_minibatch() {
     let mut agent = Agent::new(cfg.net.clone(), dqn, Geometry::CELL, 2).unwrap();
     let mut env = SyntheticBlocks::new(224, 6, EpisodeRules::default()).unwrap();
     env.reset(4).unwrap();
-    let mut replay = ReplayBuffer::new(8);
+    let mut replay = ReplayBuffer::in_memory(8);
     let mut hm = Heightmap::new(224);
     for k in 0..4 {
         env.observe(&mut hm).unwrap();
@@ -117,11 +117,29 @@ fn resume_gives_the_same_checkpoint_as_an_uninterrupted_run() {
     assert_eq!(evals(a.path()), evals(b.path()), "evaluations differ");
     assert_eq!(evals(a.path()).lines().count(), 2, "evaluations at steps 6 and 12");
     let ck = "checkpoints/step-00000012";
-    for f in ["state.json", "replay.bin"] {
+    // The acting policy's weights (a trace names its intermediate tensors on from the
+    // process's previous traces, so the bytes of two traces differ in those names).
+    let weights = |d: &std::path::Path| {
+        let m = hpsg_models::onnx::decode(&std::fs::read(d.join(ck).join("acting.onnx")).unwrap()).unwrap();
+        let mut w: Vec<(String, Vec<u8>)> = m
+            .graph
+            .unwrap()
+            .initializer
+            .into_iter()
+            .map(|t| (t.name().to_owned(), t.raw_data.unwrap_or_default()))
+            .collect();
+        w.sort();
+        w
+    };
+    assert!(weights(a.path()) == weights(b.path()), "acting policy weights differ");
+    for f in ["state.json"] {
         let same =
             std::fs::read(a.path().join(ck).join(f)).unwrap() == std::fs::read(b.path().join(ck).join(f)).unwrap();
         assert!(same, "{f} differs");
     }
+    // The resumed run rewrote the ring slots of steps 4 and 5 with the same transitions.
+    let ring = |d: &std::path::Path| std::fs::read(d.join(hpsg_train::run::REPLAY_RING)).unwrap();
+    assert!(ring(a.path()) == ring(b.path()), "replay rings differ");
     let dev = burn::tensor::Device::flex();
     for f in ["online.bpk", "target.bpk"] {
         let na = load_net(&cfg.net, &a.path().join(ck).join(f), &dev).unwrap();
