@@ -52,6 +52,9 @@ enum Command {
         /// Transitions per learning step.
         #[arg(long, default_value_t = 4)]
         batch: usize,
+        /// Replay buffer capacity, transitions (0.8 MB each in memory and in the ring file).
+        #[arg(long, default_value_t = 1000)]
+        replay_capacity: usize,
         /// Env steps between checkpoints.
         #[arg(long, default_value_t = 500)]
         checkpoint_every: u64,
@@ -237,6 +240,7 @@ fn main() -> Result<()> {
             lr,
             epsilon_decay_fraction,
             batch,
+            replay_capacity,
             checkpoint_every,
             env,
             eval_every,
@@ -255,6 +259,7 @@ fn main() -> Result<()> {
                 let mut cfg = RunConfig::paper(&id, &reward, steps, seed);
                 net.apply(&mut cfg);
                 cfg.dqn.batch_size = batch;
+                cfg.replay_capacity = replay_capacity;
                 if !(lr > 0.0 && lr < 1.0 && (0.0..=1.0).contains(&epsilon_decay_fraction)) {
                     bail!("--lr must be in (0, 1) and --epsilon-decay-fraction in [0, 1]");
                 }
