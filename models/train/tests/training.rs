@@ -132,11 +132,8 @@ fn resume_gives_the_same_checkpoint_as_an_uninterrupted_run() {
         w
     };
     assert!(weights(a.path()) == weights(b.path()), "acting policy weights differ");
-    for f in ["state.json"] {
-        let same =
-            std::fs::read(a.path().join(ck).join(f)).unwrap() == std::fs::read(b.path().join(ck).join(f)).unwrap();
-        assert!(same, "{f} differs");
-    }
+    let state = |d: &std::path::Path| std::fs::read(d.join(ck).join("state.json")).unwrap();
+    assert!(state(a.path()) == state(b.path()), "state.json differs");
     // The resumed run rewrote the ring slots of steps 4 and 5 with the same transitions.
     let ring = |d: &std::path::Path| std::fs::read(d.join(hpsg_train::run::REPLAY_RING)).unwrap();
     assert!(ring(a.path()) == ring(b.path()), "replay rings differ");
