@@ -1,20 +1,24 @@
-//! The DQN agent of the paper's pre-training stage (section III-B).
+//! The DQN learner of the paper's pre-training stage (section III-B).
 //!
-//! * **Acting**: the heightmap goes through the 8-rotation pre-processing of hpsg-models
-//!   (the implementation the controller runs), the online net scores the 8 rotated
-//!   images, the post-processing turns the `[8,1,L,L]` output into masked Q maps, and
-//!   `hpsg_models::select::Explorer` picks the argmax or, with probability ε, the best
-//!   action at least 10 cells / 45° away from it (the paper's exploration rule).
+//! * **Acting** is not here: the actor runs snapshots of the online net in ONNX Runtime
+//!   ([`crate::actor`], [`crate::engine`]); [`Agent::snapshot`] makes them.
 //! * **Learning** on a minibatch of replayed transitions: the TD target is
 //!   `y = r + γ max_a' Q_target(s', a')` (`y = r` at the end of an episode), with the max
 //!   over the target net's post-processed Q maps of `s'` — the same action space the
-//!   policy acts in. The prediction `Q(s, a)` is the executed action's value: only the
-//!   executed rotation's image is fed to the online net, and the value at the executed
-//!   cell is the 4-tap bilinear sum given by `Postprocessor::taps`, so the gradient
-//!   flows through exactly the post-processing that produced the action. Loss: Huber
-//!   (δ = 1), mean over the minibatch. Optimiser: Adam, lr from [`crate::schedule::CosineWarmRestarts`].
+//!   policy acts in — computed in ONNX Runtime (no gradient needed). The prediction
+//!   `Q(s, a)` is the executed action's value: only the executed rotation's image is fed to
+//!   the online net, and the value at the executed cell is the 4-tap bilinear sum given by
+//!   `Postprocessor::taps`, so the gradient flows through exactly the post-processing that
+//!   produced the action. Loss: Huber (δ = 1), mean over the minibatch. Optimiser: Adam,
+//!   lr from [`crate::schedule::CosineWarmRestarts`].
+//! * **Crops** ([`DqnConfig::learn_crop`]): a net without batch norm is local, so the four
+//!   taps see only the receptive field around them. The learner then feeds a window of the
+//!   executed rotation's image just large enough for that ([`LearnWindow`], 96 x 96 of the
+//!   320 x 320 image for the default net), aligned to the output stride: the loss and the
+//!   gradient are those of the full image (`tests/learn_crop.rs` checks it to 1e-5) at a
+//!   tenth of the cost.
 //! * **Target network**: a frozen copy of the online net, refreshed every
-//!   `target_update` learning steps.
+//!   `target_update` learning steps (its ONNX Runtime session with it).
 //!
 //! Why feed one rotation rather than all 8 while learning: the loss depends on one
 //! rotation only, and batch norm would otherwise compute its statistics over images the
