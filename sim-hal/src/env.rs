@@ -17,6 +17,56 @@
 //! * After the attempt, objects in the drop-off bin and objects outside the workspace
 //!   (pushed out, fallen off) are removed from the scene; **all cleared** = no object left.
 //!
+//! # Two ways to run an attempt
+//!
+//! [`EnvConfig::execution`] chooses. [`AttemptExecution::Full`], the default (controller,
+//! evaluation, hardware-in-the-loop), runs the whole primitive as the cell does.
+//! [`AttemptExecution::Training`] is for bulk training: turn it on with
+//! `EnvConfig { execution: AttemptExecution::Training, ..EnvConfig::default() }`. It runs the
+//! same `run_grasp_primitive` on the same plan behind the same guard, with the same
+//! ground-truth observer and the same verdict ([`SimEnv::execute_grasp`]'s
+//! `judge_attempt`); the observer cuts short what decides nothing the learner uses, when
+//! each phase starts:
+//!
+//! * **approach**: the arm is put at the plan's pre-grasp joints (at rest, servo set-points
+//!   there); the primitive's approach is then a move in place. If an object still moves
+//!   (faster than [`TRAINING_MOVING_SPEED_M_S`] or [`TRAINING_MOVING_TURN_RAD_S`]: a block
+//!   rolling after a push or a drop), the world first runs for as long as the approach
+//!   would have taken, and the descent starts from the pre-grasp: the gripper meets the
+//!   scene where Full mode would meet it.
+//! * **descent**: starts [`TRAINING_DESCENT_CLEARANCE_M`] above where a gripper geom could
+//!   first meet an object or the table (bounding spheres; at least the last 2 cm are
+//!   descended). What is skipped is free air: the descent accelerates within 9 mm, so the
+//!   gripper reaches the first contact at the same speed, with the same contact guard and
+//!   collision monitor.
+//! * **close, lift**: as in Full mode.
+//! * **carry**: the same joint move towards the drop-off for [`TRAINING_CARRY_FRACTION`] of
+//!   its path: the same accelerations and top speed, which is what shakes a marginal grasp
+//!   loose (measured: a 0.5 s hold at the lift height reproduced none of the 5 objects Full
+//!   mode lost on the carry in 200 grasps, half the carry 3, the whole carry 4).
+//! * **release**: what is then near the TCP is judged carried by the same rule
+//!   ([`CARRY_RADIUS_M`], [`CARRY_MIN_Z_M`]) and taken out of the fingers (instead of
+//!   dropping into the bin); the fingers open at once.
+//! * **return**: the arm is put home. The 150-step settle before judging the scene stays.
+//!
+//! Training mode runs the full primitive instead wherever the guard would refuse one of the
+//! moves it skips, so a refusal is reported as in Full mode.
+//!
+//! Measured by the `fast_primitive_agreement` example (200 fixed grasps on blocks10, each
+//! from the same snapshot both ways): agreement with Full mode on success 98.5 %,
+//! collision 100 %, scene change 98.5 %, all three 97.0 %; the noise floor (Full mode
+//! against itself with the grasp moved 0.5 mm) is 99.0 / 99.0 / 97.5 / 95.5 %. Success
+//! rate 58.0 % vs 57.5 %. 3.27 s of simulated time per attempt instead of 6.45 s, 210 ms
+//! of wall time instead of 377 ms (mean, a 2-core machine shared with builds). What
+//! differs: a grasp that slips out at the very end of the carry, over the bin (2 of 200,
+//! success in Training mode only); an object still rolling after a push is judged 1-2 s
+//! earlier (it may leave the workspace during the next attempt instead of this one:
+//! carried/lost lists agree on 96.5 %, noise floor 96.0 %); the report's approach, release
+//! and return durations are ~0, its carry the shortened one, and its
+//! `object_held_at_dropoff` is read at the end of the shortened carry. On
+//! [`crate::DriveMode::Mocap`] Training mode is 1.2x faster still but agrees less (all
+//! three 88 %), so it is not the default.
+//!
 //! # Episode rules (paper §IV)
 //!
 //! At most [`EpisodeRules::max_attempts`] (30) attempts; "stuck" after
@@ -48,6 +98,7 @@ use hpsg_hal::devices::{
 };
 use hpsg_hal::frame::RgbdFrame;
 use hpsg_hal::geometry::{UrPose, top_down};
+use hpsg_hal::kinematics::Joints;
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -61,6 +112,36 @@ pub use external::ExternalAttempt;
 pub const CARRY_RADIUS_M: f64 = 0.10;
 /// ... and at least this high above the table (m).
 pub const CARRY_MIN_Z_M: f64 = 0.04;
+
+/// Training mode carries this fraction of the carry's joint path (see
+/// [`AttemptExecution::Training`]).
+pub const TRAINING_CARRY_FRACTION: f64 = 0.5;
+/// Training mode starts the descent this much (m) above where the gripper's bounding
+/// spheres could first meet an object or the table.
+pub const TRAINING_DESCENT_CLEARANCE_M: f64 = 0.025;
+/// Training mode keeps the full timeline when an object moves faster than this (m/s) ...
+pub const TRAINING_MOVING_SPEED_M_S: f64 = 0.01;
+/// ... or turns faster than this (rad/s) as the attempt starts.
+pub const TRAINING_MOVING_TURN_RAD_S: f64 = 0.2;
+/// A shortened descent still covers at least its last this much (m).
+const TRAINING_MIN_DESCENT_M: f64 = 0.02;
+
+/// How [`SimEnv::execute_grasp`] runs an attempt (see the module docs, "Two ways to run an
+/// attempt").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AttemptExecution {
+    /// The whole primitive, as the controller runs it on the cell: approach from home,
+    /// descend, close, lift, carry to the drop-off, release, return home.
+    #[default]
+    Full,
+    /// The part of the primitive that decides the ground truth, for bulk training: the arm
+    /// is put at the pre-grasp pose instead of the approach, the descent starts just above
+    /// whatever it can meet, close and lift run as in `Full`, the carry covers
+    /// [`TRAINING_CARRY_FRACTION`] of its path, what is carried leaves the fingers there,
+    /// and the arm is put back home instead of the return. ~2x less simulated time.
+    Training,
+}
 
 /// The episode rules.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -121,6 +202,8 @@ pub struct EnvConfig {
     pub rules: EpisodeRules,
     pub scene_change: SceneChange,
     pub drop: DropConfig,
+    /// The whole primitive (default) or the training shortcut (see the module docs).
+    pub execution: AttemptExecution,
     /// Depth scale and checksum of observed frames.
     #[serde(skip)]
     pub camera: CameraOptions,
@@ -166,6 +249,7 @@ impl Default for EnvConfig {
             rules: EpisodeRules::default(),
             scene_change: SceneChange::default(),
             drop: DropConfig::default(),
+            execution: AttemptExecution::Full,
             camera: CameraOptions::default(),
             pin_mmap_threshold: true,
         }
@@ -270,16 +354,82 @@ pub(crate) struct AttemptStart {
     physics_steps: u64,
 }
 
+/// Training mode's shortcuts (see [`AttemptExecution::Training`]), taken by the
+/// ground-truth observer when a phase starts.
+#[derive(Debug, Clone, Copy)]
+struct TrainingShortcut {
+    /// The approach starts with the arm put here (the plan's pre-grasp joints), so the
+    /// primitive's approach move is a move in place.
+    pre_grasp: Joints,
+    /// The return starts with the arm put here (home): a move in place too.
+    home: Joints,
+    /// Physics steps the full approach would take (the wait when the scene moves).
+    approach_steps: usize,
+    /// An object moved when the approach started: keep the full timeline (wait out the
+    /// approach, descend from the pre-grasp).
+    scene_moving: bool,
+}
+
+impl TrainingShortcut {
+    /// At the start of the descent, with the arm at the pre-grasp: put it lower on the
+    /// descent line, [`TRAINING_DESCENT_CLEARANCE_M`] above where it could first touch
+    /// anything (more than the descent's acceleration distance, so the gripper meets the
+    /// first object at the descent's cruise speed as in Full mode). Unchanged where IK
+    /// leaves the pre-grasp's branch.
+    fn lower_descent_start(&self, w: &mut crate::world::World, target_z: f64) {
+        let tcp = w.tcp_pose();
+        let drop =
+            (w.free_drop_m() - TRAINING_DESCENT_CLEARANCE_M).min(tcp.translation.z - target_z - TRAINING_MIN_DESCENT_M);
+        if !drop.is_finite() || drop <= 0.0 {
+            return;
+        }
+        let mut start = tcp;
+        start.translation.z -= drop;
+        let (kin, tcp_from_flange) = (w.kin, w.tcp_from_flange);
+        if let Ok(q) = kin.ik_nearest(&(start * tcp_from_flange), &self.pre_grasp)
+            && kin.limits.contains(&q)
+            && (0..6).all(|j| (q[j] - self.pre_grasp[j]).abs() < 0.5)
+        {
+            w.teleport_arm(&q);
+        }
+    }
+}
+
 /// Records ground truth at phase boundaries of the primitive.
 struct GroundTruth {
     cell: SimCell,
     target_z: f64,
     carried_phase_seen: bool,
     carried: Vec<usize>,
+    training: Option<TrainingShortcut>,
+}
+
+impl GroundTruth {
+    fn new(cell: SimCell, target_z: f64, training: Option<TrainingShortcut>) -> Self {
+        Self { cell, target_z, carried_phase_seen: false, carried: Vec::new(), training }
+    }
 }
 
 impl GraspObserver for GroundTruth {
     fn phase_started(&mut self, phase: GraspPhase) {
+        if let Some(t) = self.training.as_mut() {
+            match phase {
+                // (The primitive has checked that no protective stop is latched.)
+                GraspPhase::Approach => {
+                    let mut w = self.cell.lock();
+                    w.teleport_arm(&t.pre_grasp);
+                    t.scene_moving = w.objects_moving(TRAINING_MOVING_SPEED_M_S, TRAINING_MOVING_TURN_RAD_S);
+                    drop(w);
+                    if t.scene_moving {
+                        // The scene evolves during the approach it skips (a rolling block).
+                        self.cell.step(t.approach_steps);
+                    }
+                }
+                GraspPhase::Descend if !t.scene_moving => t.lower_descent_start(&mut self.cell.lock(), self.target_z),
+                GraspPhase::Return => self.cell.lock().teleport_arm(&t.home),
+                _ => {}
+            }
+        }
         let mut w = self.cell.lock();
         if phase == GraspPhase::Descend {
             w.monitor.descent_target_z = self.target_z;
@@ -298,6 +448,15 @@ impl GraspObserver for GroundTruth {
                     (Vector3::from(p) - tcp).norm() < CARRY_RADIUS_M && p[2] > CARRY_MIN_Z_M
                 })
                 .collect();
+        }
+        if phase == GraspPhase::Release && self.training.is_some() {
+            // Training mode releases on the way, over the workspace: what would have gone
+            // to the drop-off leaves the fingers now (judged as carried) instead of falling
+            // onto the scene, and the fingers open at once.
+            for &i in &self.carried {
+                w.park_object(i);
+            }
+            w.snap_fingers_open();
         }
         w.monitor.phase = Some(phase);
     }
@@ -503,7 +662,8 @@ impl SimEnv {
     }
 
     /// Run the grasp primitive on `plan` behind `guard` (the same safety layer as the cell's
-    /// motion thread) and return the attempt's record.
+    /// motion thread) and return the attempt's record; the whole primitive, or its
+    /// training shortcut (see [`EnvConfig::execution`] and the module docs).
     pub fn execute_grasp(&mut self, plan: &GraspPlan, guard: &MotionGuard) -> SimResult<SimAttempt> {
         if self.episode.status.is_over() {
             return Err(SimError::EpisodeOver(self.episode.status.name()));
@@ -514,13 +674,15 @@ impl SimEnv {
         let before = self.cell.objects();
         let mut arm = GuardedArm::new(self.cell.arm(), *guard);
         let mut gripper = self.cell.gripper();
-        let mut truth = GroundTruth {
-            cell: self.cell.clone(),
-            target_z: command.z,
-            carried_phase_seen: false,
-            carried: Vec::new(),
+        let (training, plan_run) = match self.config.execution {
+            AttemptExecution::Full => (None, *plan),
+            AttemptExecution::Training => match self.training_shortcut(plan, guard)? {
+                Some((t, run)) => (Some(t), run),
+                None => (None, *plan),
+            },
         };
-        let report = run_grasp_primitive(&mut arm, &mut gripper, plan, &self.config.primitive, &mut truth)?;
+        let mut truth = GroundTruth::new(self.cell.clone(), command.z, training);
+        let report = run_grasp_primitive(&mut arm, &mut gripper, &plan_run, &self.config.primitive, &mut truth)?;
         if report.fault.is_some() {
             tracing::debug!(fault = ?report.fault, "grasp primitive ended early");
         }
@@ -528,6 +690,39 @@ impl SimEnv {
         // Let released or pushed objects come to rest before judging the scene.
         self.cell.step(150);
         self.judge_attempt(&before, &truth.carried, command, report, start)
+    }
+
+    /// Training mode's shortcuts for `plan` and the plan it runs (the carry shortened to
+    /// [`TRAINING_CARRY_FRACTION`] of its joint path, the same accelerations), or `None`
+    /// (run the full primitive) where the guard would refuse a transit move that Training
+    /// mode skips (the approach from where the arm is, the carry, the return): the attempt
+    /// then fails as in Full mode.
+    fn training_shortcut(
+        &self,
+        plan: &GraspPlan,
+        guard: &MotionGuard,
+    ) -> SimResult<Option<(TrainingShortcut, GraspPlan)>> {
+        let from = self.cell.arm().state()?.joints;
+        let home = self.config.primitive.home;
+        let skipped =
+            [(&from, &plan.pre_grasp), (&plan.lift, &plan.dropoff), (&plan.dropoff, &home), (&plan.lift, &home)];
+        let kin = self.cell.lock().kin;
+        if skipped.iter().any(|(from, to)| guard.check_joint_path(from, to).is_err())
+            || !kin.limits.contains(&plan.pre_grasp)
+        {
+            return Ok(None);
+        }
+        let f = TRAINING_CARRY_FRACTION;
+        let run = GraspPlan {
+            dropoff: std::array::from_fn(|j| plan.lift[j] + f * (plan.dropoff[j] - plan.lift[j])),
+            ..*plan
+        };
+        let transit = self.config.primitive.transit;
+        let distance = (0..6).map(|j| (plan.pre_grasp[j] - from[j]).abs()).fold(0.0, f64::max);
+        let approach_s =
+            crate::motion::Trapezoid::new(distance, transit.joint_speed_rad_s, transit.joint_accel_rad_s2).duration();
+        let approach_steps = (approach_s / crate::scene::TIMESTEP_S).round() as usize;
+        Ok(Some((TrainingShortcut { pre_grasp: plan.pre_grasp, home, approach_steps, scene_moving: false }, run)))
     }
 
     /// Clocks at the start of an attempt.
@@ -565,10 +760,11 @@ impl SimEnv {
         let mut carried = Vec::new();
         let mut lost = Vec::new();
         for (i, o) in after.iter().enumerate() {
-            if !o.in_scene {
+            // (Training mode has taken the carried objects out of the scene already.)
+            let was_carried = carried_ids.contains(&i);
+            if !o.in_scene && !was_carried {
                 continue;
             }
-            let was_carried = carried_ids.contains(&i);
             let in_bin = bin.contains(&o.position);
             let in_workspace = ws.contains(o.position[0], o.position[1], 0.0) && o.position[2] > -0.02;
             if was_carried || in_bin {

@@ -47,6 +47,15 @@
 //! differences: arm links can hit things in `Arm` only, and the TCP follows the set-point
 //! through a weld instead of the joint servos).
 //!
+//! ## Two ways to run an attempt
+//!
+//! [`AttemptExecution::Full`] (default) runs the whole primitive; [`AttemptExecution::Training`]
+//! (`EnvConfig::execution`) skips the transit moves that decide nothing the learner uses
+//! (approach, most of the carry, release, return) and gives the same ground truth in half
+//! the simulated time (97 % of attempts agree on success, collision and scene change, about
+//! the noise floor of the full primitive itself; see [`mod@env`] and the
+//! `fast_primitive_agreement` example).
+//!
 //! ## Frames and numbers (keep `calib/cells/sim.toml` consistent with these)
 //!
 //! * Base frame = MuJoCo world frame = the UR base frame; table top at z = 0.
@@ -85,8 +94,8 @@ pub use camera::{
 };
 pub use cell::{CellConfig, HOME_JOINTS, ObjectState, Pacing, SimArm, SimCell, SimGripper, Snapshot};
 pub use env::{
-    EnvConfig, EnvSnapshot, Episode, EpisodeRules, EpisodeStatus, SimAttempt, SimEnv, default_primitive,
-    pin_malloc_mmap_threshold,
+    AttemptExecution, EnvConfig, EnvSnapshot, Episode, EpisodeRules, EpisodeStatus, SimAttempt, SimEnv,
+    default_primitive, pin_malloc_mmap_threshold,
 };
 pub use error::{SimError, SimResult};
 pub use objects::{BlockShape, ObjectSpec, Scenario};
@@ -96,8 +105,8 @@ pub use world::ContactEvent;
 /// The most used items: `use hpsg_sim::prelude::*`.
 pub mod prelude {
     pub use crate::{
-        CameraOptions, CellConfig, EnvConfig, EpisodeStatus, Pacing, Scenario, SimArm, SimAttempt, SimCamera, SimCell,
-        SimEnv, SimError, SimGripper,
+        AttemptExecution, CameraOptions, CellConfig, EnvConfig, EpisodeStatus, Pacing, Scenario, SimArm, SimAttempt,
+        SimCamera, SimCell, SimEnv, SimError, SimGripper,
     };
     pub use hpsg_hal::devices::{Arm, GraspCommand, GraspPlan, Gripper, MotionLimits, MoveOptions};
     pub use hpsg_hal::frame::RgbdFrame;

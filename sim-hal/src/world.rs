@@ -53,6 +53,8 @@ pub(crate) struct Ids {
     pub mocap: Option<MocapIds>,
     pub finger_qpos: usize,
     pub finger_dof: usize,
+    /// `(qpos, dof)` of every hinge or slide joint of the gripper's linkage.
+    pub gripper_joints: Vec<(usize, usize)>,
     pub right_finger_qpos: usize,
     pub gripper_act: usize,
     pub flange_body: usize,
@@ -149,6 +151,11 @@ impl Ids {
         let finger_side: Vec<Option<FingerSide>> = (0..ngeom)
             .map(|g| sides.iter().find(|(root, _)| in_subtree(geom_body[g] as usize, *root)).map(|&(_, side)| side))
             .collect();
+        let gripper_joints = (0..model.jnt_type().len())
+            .filter(|&j| matches!(model.jnt_type()[j], MjtJoint::mjJNT_HINGE | MjtJoint::mjJNT_SLIDE))
+            .filter(|&j| in_subtree(model.jnt_bodyid()[j] as usize, adapter))
+            .map(|j| (model.jnt_qposadr()[j] as usize, model.jnt_dofadr()[j] as usize))
+            .collect();
         let mut object_ids = Vec::with_capacity(objects.len());
         let mut geom_object = vec![None; ngeom];
         for (i, o) in objects.iter().enumerate() {
@@ -166,6 +173,7 @@ impl Ids {
             mocap,
             finger_qpos: model.jnt_qposadr()[finger] as usize,
             finger_dof: model.jnt_dofadr()[finger] as usize,
+            gripper_joints,
             right_finger_qpos: model.jnt_qposadr()[joint("right_outer_knuckle_joint")?] as usize,
             gripper_act: lookup(model, MjtObjBase::mjOBJ_ACTUATOR, "actuator", "gripper")?,
             flange_body: body("right_hand")?,
@@ -461,7 +469,8 @@ impl World {
         Ok(w)
     }
 
-    /// Put the arm at `q` at rest (set-up only: never during an attempt).
+    /// Put the arm at `q` at rest (set-up, and Training mode's shortcuts in `crate::env`:
+    /// never during a motion). Clears a protective stop.
     pub fn teleport_arm(&mut self, q: &Joints) {
         if let Some(arm) = self.ids.arm {
             for (j, &qj) in q.iter().enumerate() {
@@ -735,6 +744,54 @@ impl World {
             self.gripper.activation = ActivationStatus::Activating;
             self.gripper.activation_done_at = self.time() + ACTIVATION_TIME_S;
         }
+    }
+
+    /// Put the fingers' linkage at its open rest pose (the model's reference pose) with the
+    /// servo's set-point there, instantly: Training mode's release (see `crate::env`).
+    /// Whatever the fingers held is let go of. The servo's target is untouched: the next
+    /// gripper command moves on from open.
+    pub fn snap_fingers_open(&mut self) {
+        for &(qpos, dof) in &self.ids.gripper_joints {
+            self.data.qpos_mut()[qpos] = self.model.qpos0()[qpos];
+            self.data.qvel_mut()[dof] = 0.0;
+        }
+        self.gripper.setpoint = self.model.qpos0()[self.ids.finger_qpos];
+        self.data.forward();
+    }
+
+    /// Whether any object in the scene moves faster than `speed_m_s` (its centre) or turns
+    /// faster than `turn_rad_s`.
+    pub fn objects_moving(&self, speed_m_s: f64, turn_rad_s: f64) -> bool {
+        let qvel = self.data.qvel();
+        (0..self.objects.len()).filter(|&i| !self.parked[i]).any(|i| {
+            let v = &qvel[self.ids.objects[i].dof..self.ids.objects[i].dof + 6];
+            v[0].hypot(v[1]).hypot(v[2]) > speed_m_s || v[3].hypot(v[4]).hypot(v[5]) > turn_rad_s
+        })
+    }
+
+    /// How far (m) the gripper can move straight down from where it is before any of its
+    /// geoms could touch an object in the scene or the table top (z = 0): every geom is
+    /// bounded by its bounding sphere, so the true free drop is at least this much.
+    pub fn free_drop_m(&self) -> f64 {
+        let (xpos, rbound) = (self.data.geom_xpos(), self.model.geom_rbound());
+        let mut drop = f64::INFINITY;
+        for h in (0..xpos.len()).filter(|&h| self.ids.gripper_geom[h]) {
+            let (c, r) = (xpos[h], rbound[h]);
+            drop = drop.min(c[2] - r);
+            for g in 0..xpos.len() {
+                let Some(i) = self.ids.geom_object[g] else { continue };
+                if self.parked[i] {
+                    continue;
+                }
+                let reach = r + rbound[g];
+                let xy = (c[0] - xpos[g][0]).hypot(c[1] - xpos[g][1]);
+                if xy < reach {
+                    // The spheres meet after a drop of dz - sqrt(reach^2 - xy^2).
+                    drop = drop.min(c[2] - xpos[g][2] - (reach * reach - xy * xy).sqrt());
+                }
+            }
+        }
+        drop
     }
 
     /// Activated and fingers fully open, instantly (scene set-up only).

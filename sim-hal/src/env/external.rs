@@ -38,12 +38,7 @@ impl SimEnv {
         }
         command.validate()?;
         Ok(ExternalAttempt {
-            truth: GroundTruth {
-                cell: self.cell.clone(),
-                target_z: command.z,
-                carried_phase_seen: false,
-                carried: Vec::new(),
-            },
+            truth: GroundTruth::new(self.cell.clone(), command.z, None),
             before: self.cell.objects(),
             command: *command,
             start: self.attempt_start(),
