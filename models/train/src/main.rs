@@ -13,6 +13,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use hpsg_models::contract::Provenance;
+use hpsg_sim::env::AttemptExecution;
 use hpsg_train::export::{export_to_file, policy_contract};
 use hpsg_train::reward::reward_by_name;
 use hpsg_train::run::{EnvSpec, RunConfig, Trainer, load_checkpoint_for_export};
@@ -178,12 +179,29 @@ struct EnvArgs {
     /// Blocks per episode of the synthetic scene.
     #[arg(long, default_value_t = 10)]
     blocks: usize,
+    /// How the twin runs each grasp: `training` (the arm put at the pre-grasp, descent,
+    /// close and lift simulated, the carry shortened; same ground truth, measured by
+    /// sim-hal's fast_primitive_agreement example) or `full` (the whole primitive, as
+    /// the controller runs it).
+    #[arg(long, value_enum, default_value_t = Primitive::Training)]
+    primitive: Primitive,
+}
+
+/// `--primitive`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy)]
+enum Primitive {
+    Full,
+    Training,
 }
 
 impl EnvArgs {
     fn spec(&self) -> Result<EnvSpec> {
         Ok(match self.env.as_str() {
             "sim" => EnvSpec::Sim {
+                execution: match self.primitive {
+                    Primitive::Full => AttemptExecution::Full,
+                    Primitive::Training => AttemptExecution::Training,
+                },
                 scenario: self.scenario.clone(),
                 // Absolute, so `--resume` works from any directory.
                 calibration: self

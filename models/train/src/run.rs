@@ -43,6 +43,7 @@ use burn::tensor::Bytes;
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_models::contract::Provenance;
 use hpsg_models::select::GraspAction;
+use hpsg_sim::env::AttemptExecution;
 use serde::{Deserialize, Serialize};
 
 use crate::actor::{Actor, PolicyFeed, PolicySchedule};
@@ -71,6 +72,11 @@ pub enum EnvSpec {
         scenario: String,
         /// Calibration file of the sim cell (camera, workspace, envelope).
         calibration: PathBuf,
+        /// How the twin runs each grasp: the full primitive, or the training shortcut
+        /// with the same ground truth (`hpsg_sim::env::AttemptExecution`). Runs from
+        /// before the option ran the full primitive.
+        #[serde(default)]
+        execution: AttemptExecution,
     },
 }
 
@@ -374,8 +380,8 @@ fn make_env(cfg: &RunConfig) -> Result<Box<dyn GraspEnv>, TrainError> {
         EnvSpec::Synthetic { blocks } => {
             Ok(Box::new(SyntheticBlocks::new(cfg.geometry.heightmap_size, blocks, cfg.rules)?))
         }
-        EnvSpec::Sim { ref scenario, ref calibration } => {
-            let env = crate::sim_env::SimGraspEnv::new(scenario, calibration, cfg.rules)?;
+        EnvSpec::Sim { ref scenario, ref calibration, execution } => {
+            let env = crate::sim_env::SimGraspEnv::new(scenario, calibration, cfg.rules, execution)?;
             if env.heightmap_size() != cfg.geometry.heightmap_size {
                 return Err(TrainError::Config(format!(
                     "the calibration's heightmap is {} cells, the run's geometry {}",

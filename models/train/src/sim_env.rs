@@ -32,7 +32,7 @@ use hpsg_calib::heightmap::Heightmap;
 use hpsg_calib::projection::HeightmapProjector;
 use hpsg_hal::devices::GraspPrimitiveConfig;
 use hpsg_hal::frame::{FrameLimits, FrameValidator, RgbdFrame, monotonic_now_ns};
-use hpsg_sim::env::{EnvConfig, EpisodeStatus, SimEnv};
+use hpsg_sim::env::{AttemptExecution, EnvConfig, EpisodeStatus, SimEnv};
 use hpsg_sim::{HOME_JOINTS, Scenario};
 
 use crate::env::{EnvTimings, EpisodeRules, GraspEnv, StepResult};
@@ -83,15 +83,21 @@ fn env_err(what: &str) -> impl Fn(hpsg_sim::SimError) -> TrainError + '_ {
 }
 
 impl SimGraspEnv {
-    /// The sim cell with `scenario` objects, seen through the calibration file `calibration`.
-    pub fn new(scenario: &str, calibration: &Path, rules: EpisodeRules) -> Result<Self, TrainError> {
+    /// The sim cell with `scenario` objects, seen through the calibration file
+    /// `calibration`, running each grasp as `execution` says.
+    pub fn new(
+        scenario: &str,
+        calibration: &Path,
+        rules: EpisodeRules,
+        execution: AttemptExecution,
+    ) -> Result<Self, TrainError> {
         let scenario: Scenario =
             scenario.parse().map_err(|e| TrainError::Config(format!("scenario '{scenario}': {e}")))?;
         let calibration = Calibration::from_file(calibration)
             .map_err(|e| TrainError::Config(format!("calibration {}: {e}", calibration.display())))?;
         let projector = HeightmapProjector::new(&calibration)
             .map_err(|e| TrainError::Config(format!("heightmap projection of the calibration: {e}")))?;
-        let config = EnvConfig { scenario, rules, ..EnvConfig::default() };
+        let config = EnvConfig { scenario, rules, execution, ..EnvConfig::default() };
         let env = SimEnv::new(config).map_err(env_err("starting the MuJoCo cell"))?;
         // Frames are validated right after rendering; the age limit guards against clocks,
         // not against a slow renderer, so it is generous here.

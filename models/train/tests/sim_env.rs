@@ -7,6 +7,7 @@ use hpsg_calib::config::Calibration;
 use hpsg_calib::grasp::yaw_to_rotation;
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_models::select::GraspAction;
+use hpsg_sim::env::AttemptExecution;
 use hpsg_train::env::{EpisodeRules, GraspEnv};
 use hpsg_train::sim_env::SimGraspEnv;
 
@@ -25,7 +26,7 @@ fn oracle_action(env: &mut SimGraspEnv, cal: &Calibration) -> GraspAction {
 fn oracle_actions_succeed_refused_actions_change_nothing_and_replays_are_identical() {
     let cal = Calibration::from_file(calibration_path()).unwrap();
     let rules = EpisodeRules { max_attempts: 30, stuck_after: 3 };
-    let mut env = SimGraspEnv::new("blocks4", &calibration_path(), rules).unwrap();
+    let mut env = SimGraspEnv::new("blocks4", &calibration_path(), rules, AttemptExecution::Full).unwrap();
     assert_eq!(env.heightmap_size(), 224);
     env.reset(5).unwrap();
     let mut hm = Heightmap::new(224);
@@ -58,14 +59,14 @@ fn oracle_actions_succeed_refused_actions_change_nothing_and_replays_are_identic
 
     // Determinism: a second instance replaying the same seed and actions sees the same
     // outcomes (resume depends on it).
-    let mut again = SimGraspEnv::new("blocks4", &calibration_path(), rules).unwrap();
+    let mut again = SimGraspEnv::new("blocks4", &calibration_path(), rules, AttemptExecution::Full).unwrap();
     again.reset(5).unwrap();
     for (a, expected) in actions.iter().zip(&outcomes) {
         again.observe(&mut hm).unwrap();
         assert_eq!(again.step(a).unwrap(), *expected);
     }
-    assert!(SimGraspEnv::new("blocks99", &calibration_path(), rules).is_err());
-    assert!(SimGraspEnv::new("blocks4", Path::new("/nonexistent.toml"), rules).is_err());
+    assert!(SimGraspEnv::new("blocks99", &calibration_path(), rules, AttemptExecution::Full).is_err());
+    assert!(SimGraspEnv::new("blocks4", Path::new("/nonexistent.toml"), rules, AttemptExecution::Full).is_err());
 }
 
 /// Resume in the MuJoCo cell: a checkpoint in the middle of an episode is continued by
@@ -76,7 +77,11 @@ fn a_run_in_the_mujoco_cell_resumes_mid_episode_like_an_uninterrupted_run() {
     use hpsg_train::run::{EnvSpec, RunConfig, StepMetrics, Trainer};
     let mut cfg = RunConfig::paper("sim-resume", "binary", 4, 5);
     cfg.net.base_width = 2;
-    cfg.env = EnvSpec::Sim { scenario: "blocks4".into(), calibration: calibration_path() };
+    cfg.env = EnvSpec::Sim {
+        scenario: "blocks4".into(),
+        calibration: calibration_path(),
+        execution: AttemptExecution::Training,
+    };
     cfg.checkpoint_every = 2;
     cfg.replay_capacity = 8;
     cfg.dqn.batch_size = 2;
