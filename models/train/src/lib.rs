@@ -1,28 +1,26 @@
 //! # hpsg-train — stage 1 of HPSG: DQN pre-training of the Q network, and ONNX export
 //!
 //! The training side of the paper's section III-B, in Rust on burn's pure-Rust `flex`
-//! CPU backend. It produces the `.onnx` policies the controller (`hpsg`) loads through
-//! hpsg-models; the controller never depends on this crate (burn is a large build).
+//! CPU backend (the gradient) and ONNX Runtime (every forward pass without one). It
+//! produces the `.onnx` policies the controller (`hpsg`) loads through hpsg-models; the
+//! controller never depends on this crate (burn is a large build).
 //!
 //! ```text
-//!  GraspEnv: the MuJoCo cell (render → frame contract →      crate::sim_env
-//!  heightmap → plan_action → grasp primitive) or synthetic   crate::env
-//!     │ heightmap
-//!     ▼
-//!  Agent::act    hpsg-models Preprocessor (8 rotations) → QNet (burn) → Postprocessor
-//!     │          → Explorer (ε-greedy, paper's 10 cell / 45° rule)    crate::dqn
+//!  actor thread (crate::actor)                      learner thread (crate::learner)
+//!  GraspEnv: the MuJoCo cell (render → frame         ToLearner::Step ──►  ReplayBuffer (ring file,
+//!  contract → heightmap → plan_action → grasp                              crate::replay)
+//!  primitive, full or training shortcut) or           ◄── PolicySnapshot   Agent::learn: Huber TD on
+//!  synthetic (crate::sim_env, crate::env)                                  Q(s,a) of a receptive-field
+//!     │ heightmap                                                          crop, bootstrap in ONNX
+//!     ▼                                                                    Runtime, Adam + CAWR
+//!  Policy::act: the published snapshot in ONNX Runtime (the controller's    (crate::dqn, crate::schedule)
+//!  Pipeline: 8 rotations, Q maps) → Explorer (ε-greedy, the paper's rule)  metrics.jsonl, checkpoints,
+//!     │                                                                    curves (crate::run, crate::curves)
 //!     ▼
 //!  env.step → GraspOutcome → Reward (binary, binary-collision, ...)  crate::reward
-//!     │
-//!     ▼
-//!  ReplayBuffer → Agent::learn: Huber TD on Q(s,a) via Postprocessor::taps,
-//!                 target net, γ 0.5, Adam + cosine warm restarts       crate::replay, crate::schedule
-//!     │
-//!     ▼
-//!  Trainer: run dir, metrics.jsonl, curves.png, checkpoints, exact resume  crate::run, crate::curves
-//!     │
-//!     ▼
-//!  export_onnx: burn-onnx + contract metadata, validated               crate::export
+//!
+//!  Trainer (crate::run): run dir, config, exact resume; export_onnx (crate::export):
+//!  burn-onnx + contract metadata, validated; crate::engine: traced graph + weight snapshots
 //! ```
 //!
 //! Start with [`run::Trainer`] (what `hpsg-train pretrain` drives) and
