@@ -159,10 +159,7 @@ impl Actor<'_> {
     /// Runs env steps until `end` (or a stop request), sending each to the learner.
     pub fn run(mut self, end: u64, tx: &Sender<ToLearner>) -> Result<(), TrainError> {
         let send = |m: ToLearner| tx.send(m).map_err(|_| TrainError::LearnerGone);
-        let rule = ExplorationRule {
-            min_cells: self.cfg.dqn.explore_min_cells,
-            min_yaw_deg: self.cfg.dqn.explore_min_yaw_deg,
-        };
+        let rule = self.cfg.dqn.exploration_rule();
         let size = self.cfg.geometry.heightmap_size;
         let (mut hm, mut next) = (Heightmap::new(size), Heightmap::new(size));
         let mut policy: Option<Policy> = None;
@@ -187,13 +184,16 @@ impl Actor<'_> {
             }
             let t1 = Instant::now();
             let v = self.schedule.acting_version(step);
-            if policy.as_ref().is_none_or(|p| p.version() != v) {
-                policy = Some(Policy::new(&self.feed.get(v)?, rule)?);
-                self.feed.release_before(v);
-            }
+            let acting = match &mut policy {
+                Some(p) if p.version() == v => p,
+                slot => {
+                    let p = slot.insert(Policy::new(&self.feed.get(v)?, rule)?);
+                    self.feed.release_before(v);
+                    p
+                }
+            };
             let t2 = Instant::now();
             let epsilon = self.cfg.epsilon.epsilon(step);
-            let acting = policy.as_mut().ok_or(TrainError::LearnerGone)?;
             let Some(sel) = acting.act(&hm, epsilon, mix(self.cfg.seed, step, 0))? else {
                 return Err(TrainError::Env(format!("step {step}: every cell of the heightmap is masked")));
             };

@@ -81,6 +81,13 @@ pub struct DqnConfig {
     pub explore_min_yaw_deg: f64,
 }
 
+impl DqnConfig {
+    /// The exploration rule these settings describe (what the actor acts with).
+    pub fn exploration_rule(&self) -> ExplorationRule {
+        ExplorationRule { min_cells: self.explore_min_cells, min_yaw_deg: self.explore_min_yaw_deg }
+    }
+}
+
 impl Default for DqnConfig {
     fn default() -> Self {
         Self {
@@ -185,11 +192,6 @@ impl Agent {
     /// The network shape.
     pub fn net_config(&self) -> &QNetConfig {
         &self.net_config
-    }
-
-    /// The exploration rule of the learner's configuration.
-    pub fn exploration_rule(&self) -> ExplorationRule {
-        ExplorationRule { min_cells: self.cfg.explore_min_cells, min_yaw_deg: self.cfg.explore_min_yaw_deg }
     }
 
     /// The online network (training mode).
