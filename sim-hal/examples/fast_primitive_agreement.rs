@@ -135,15 +135,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut differences = Vec::new();
     while n < grasps {
         source.reset(seed)?;
-        let objects = source.cell().objects();
-        let specs = source.cell().object_specs();
-        let keep: Vec<usize> = (0..objects.len()).filter(|&i| objects[i].in_scene).collect();
-        let specs: Vec<_> = keep
-            .iter()
-            .enumerate()
-            .map(|(k, &i)| hpsg_sim::ObjectSpec { name: format!("obj{k}"), ..specs[i].clone() })
-            .collect();
-        let poses: Vec<_> = keep.iter().map(|&i| (objects[i].position, objects[i].quat)).collect();
+        let (specs, poses) = source.scene_for_reset();
         for m in std::iter::once(&mut full).chain(others.iter_mut()) {
             m.env.reset_with(specs.clone(), &poses)?;
             m.snapshot = Some(m.env.snapshot());

@@ -34,15 +34,7 @@ fn main() -> Result<(), SimError> {
     let (mut wall_arm, mut wall_mocap, mut sim_arm, mut sim_mocap) = (0.0, 0.0, 0.0, 0.0);
     for seed in 0..scenes as u64 {
         source.reset(seed)?;
-        let objects = source.cell().objects();
-        let specs = source.cell().object_specs();
-        let keep: Vec<usize> = (0..objects.len()).filter(|&i| objects[i].in_scene).collect();
-        let specs: Vec<_> = keep
-            .iter()
-            .enumerate()
-            .map(|(k, &i)| hpsg_sim::ObjectSpec { name: format!("obj{k}"), ..specs[i].clone() })
-            .collect();
-        let poses: Vec<_> = keep.iter().map(|&i| (objects[i].position, objects[i].quat)).collect();
+        let (specs, poses) = source.scene_for_reset();
         arm.reset_with(specs.clone(), &poses)?;
         mocap.reset_with(specs.clone(), &poses)?;
         twin.reset_with(specs, &poses)?;

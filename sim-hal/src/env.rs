@@ -546,6 +546,23 @@ impl SimEnv {
         Ok(())
     }
 
+    /// The objects still in the scene and their poses, renamed `obj0..` in order: what
+    /// [`Self::reset_with`] takes to re-create this scene in another environment (the
+    /// agreement examples and tests compare two drives or executions on one scene).
+    #[allow(clippy::type_complexity)]
+    pub fn scene_for_reset(&self) -> (Vec<crate::objects::ObjectSpec>, Vec<([f64; 3], [f64; 4])>) {
+        let (objects, specs) = (self.cell.objects(), self.cell.object_specs());
+        objects
+            .iter()
+            .zip(specs)
+            .filter(|(o, _)| o.in_scene)
+            .enumerate()
+            .map(|(k, (o, spec))| {
+                (crate::objects::ObjectSpec { name: format!("obj{k}"), ..spec }, (o.position, o.quat))
+            })
+            .unzip()
+    }
+
     /// New episode with exactly these objects at these poses (position, quaternion w x y z),
     /// at rest: scripted tests and hand-made scenes. The episode's seed is 0.
     pub fn reset_with(

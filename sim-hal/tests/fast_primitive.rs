@@ -108,11 +108,7 @@ fn training_mode_gives_the_full_verdicts_in_less_than_half_the_simulated_time() 
     // outcomes may be marginal, only the time is compared).
     let mut source = env(AttemptExecution::Full);
     source.reset(3).unwrap();
-    let (objects, all_specs) = (source.cell().objects(), source.cell().object_specs());
-    let keep: Vec<usize> = (0..objects.len()).filter(|&i| objects[i].in_scene).collect();
-    let specs: Vec<_> =
-        keep.iter().enumerate().map(|(k, &i)| ObjectSpec { name: format!("obj{k}"), ..all_specs[i].clone() }).collect();
-    let poses: Vec<_> = keep.iter().map(|&i| (objects[i].position, objects[i].quat)).collect();
+    let (specs, poses) = source.scene_for_reset();
     let clutter = |e: &mut SimEnv| e.reset_with(specs.clone(), &poses).unwrap();
     let near = |k: usize, dx: f64, yaw: f64| {
         let p = poses[k].0;
