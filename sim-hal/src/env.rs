@@ -106,7 +106,10 @@ use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
 mod external;
+pub mod film;
+
 pub use external::ExternalAttempt;
+use film::{Filmed, FrontFilm};
 
 /// An object this close to the TCP (m) at release time was carried.
 pub const CARRY_RADIUS_M: f64 = 0.10;
@@ -309,6 +312,9 @@ pub struct SimAttempt {
     pub first_descent_contact: Option<ContactEvent>,
     /// The contact that made it a collision.
     pub collision_contact: Option<ContactEvent>,
+    /// The first object the gripper touched from the descent to the end of the lift (the
+    /// object it aimed at, or one it hit on the way).
+    pub touched: Option<String>,
     pub objects_remaining: usize,
     pub episode: EpisodeStatus,
     /// Simulated seconds the attempt took (including post-attempt settling).
@@ -435,6 +441,7 @@ impl GraspObserver for GroundTruth {
             w.monitor.descent_target_z = self.target_z;
             w.monitor.first_descent_contact = None;
             w.monitor.descent_collision = None;
+            w.monitor.first_object_touched = None;
         }
         if phase == GraspPhase::Carry {
             self.carried_phase_seen = true;
@@ -682,6 +689,27 @@ impl SimEnv {
     /// motion thread) and return the attempt's record; the whole primitive, or its
     /// training shortcut (see [`EnvConfig::execution`] and the module docs).
     pub fn execute_grasp(&mut self, plan: &GraspPlan, guard: &MotionGuard) -> SimResult<SimAttempt> {
+        self.execute_grasp_observed(plan, guard, None)
+    }
+
+    /// [`Self::execute_grasp`], filming the front view at `film`'s phases (see
+    /// [`film`]): the labelling page's view of the attempt.
+    pub fn execute_grasp_filmed(
+        &mut self,
+        plan: &GraspPlan,
+        guard: &MotionGuard,
+        film: &mut FrontFilm,
+    ) -> SimResult<SimAttempt> {
+        self.camera()?;
+        self.execute_grasp_observed(plan, guard, Some(film))
+    }
+
+    fn execute_grasp_observed(
+        &mut self,
+        plan: &GraspPlan,
+        guard: &MotionGuard,
+        film: Option<&mut FrontFilm>,
+    ) -> SimResult<SimAttempt> {
         if self.episode.status.is_over() {
             return Err(SimError::EpisodeOver(self.episode.status.name()));
         }
@@ -689,6 +717,7 @@ impl SimEnv {
         let command = plan.grasp;
         let start = self.attempt_start();
         let before = self.cell.objects();
+        self.cell.lock().monitor.first_object_touched = None;
         let mut arm = GuardedArm::new(self.cell.arm(), *guard);
         let mut gripper = self.cell.gripper();
         let (training, plan_run) = match self.config.execution {
@@ -699,7 +728,16 @@ impl SimEnv {
             },
         };
         let mut truth = GroundTruth::new(self.cell.clone(), command.z, training);
-        let report = run_grasp_primitive(&mut arm, &mut gripper, &plan_run, &self.config.primitive, &mut truth)?;
+        let primitive = self.config.primitive;
+        let report = match (film, self.camera.as_mut()) {
+            (Some(film), Some(camera)) => {
+                let mut filmed = Filmed { inner: truth, camera, film };
+                let report = run_grasp_primitive(&mut arm, &mut gripper, &plan_run, &primitive, &mut filmed)?;
+                truth = filmed.inner;
+                report
+            }
+            _ => run_grasp_primitive(&mut arm, &mut gripper, &plan_run, &primitive, &mut truth)?,
+        };
         if report.fault.is_some() {
             tracing::debug!(fault = ?report.fault, "grasp primitive ended early");
         }
@@ -767,9 +805,10 @@ impl SimEnv {
         report: hpsg_hal::devices::GraspReport,
         start: AttemptStart,
     ) -> SimResult<SimAttempt> {
-        let (first_contact, collision_contact) = {
+        let (first_contact, collision_contact, touched) = {
             let w = self.cell.lock();
-            (w.monitor.first_descent_contact.clone(), w.monitor.descent_collision.clone())
+            let touched = w.monitor.first_object_touched.map(|i| w.objects[i].name.clone());
+            (w.monitor.first_descent_contact.clone(), w.monitor.descent_collision.clone(), touched)
         };
         let ws = self.config.cell.scene.workspace;
         let bin = self.config.cell.scene.dropoff;
@@ -842,6 +881,7 @@ impl SimEnv {
             lost,
             first_descent_contact: first_contact,
             collision_contact,
+            touched,
             objects_remaining: remaining,
             episode: e.status,
             sim_time_s: t1 - start.sim_time_s,

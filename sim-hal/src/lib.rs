@@ -82,6 +82,7 @@ pub mod camera;
 pub mod cell;
 pub mod env;
 pub mod error;
+pub mod inspect;
 pub mod motion;
 pub mod objects;
 pub mod scene;

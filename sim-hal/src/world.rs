@@ -89,6 +89,7 @@ pub(crate) struct MocapIds {
 
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct ObjectIds {
+    pub body: usize,
     pub qpos: usize,
     pub dof: usize,
 }
@@ -161,7 +162,11 @@ impl Ids {
         for (i, o) in objects.iter().enumerate() {
             let b = body(&o.name)?;
             let j = joint(&format!("{}_free", o.name))?;
-            object_ids.push(ObjectIds { qpos: model.jnt_qposadr()[j] as usize, dof: model.jnt_dofadr()[j] as usize });
+            object_ids.push(ObjectIds {
+                body: b,
+                qpos: model.jnt_qposadr()[j] as usize,
+                dof: model.jnt_dofadr()[j] as usize,
+            });
             for (g, slot) in geom_object.iter_mut().enumerate() {
                 if geom_body[g] as usize == b {
                     *slot = Some(i);
@@ -374,6 +379,8 @@ pub(crate) struct Monitor {
     pub descent_target_z: f64,
     pub first_descent_contact: Option<ContactEvent>,
     pub descent_collision: Option<ContactEvent>,
+    /// The first object a gripper geom touched from the descent to the end of the lift.
+    pub first_object_touched: Option<usize>,
 }
 
 /// Result of one physics step's contact scan.
@@ -639,6 +646,8 @@ impl World {
         let mut net = Vector3::zeros();
         let ncon = self.data.contact().len();
         let descending = self.monitor.phase == Some(GraspPhase::Descend) && self.monitor.descent_collision.is_none();
+        let grasping = matches!(self.monitor.phase, Some(GraspPhase::Descend | GraspPhase::Close | GraspPhase::Lift))
+            && self.monitor.first_object_touched.is_none();
         let mut touched: Option<usize> = None;
         for i in 0..ncon {
             let (g1, g2, frame, exclude) = {
@@ -661,10 +670,15 @@ impl World {
             // along it and on geom1 against it.
             let on_geom2 = n * f[0] + t1 * f[1] + t2 * f[2];
             net += if r2 { on_geom2 } else { -on_geom2 };
-            if descending {
+            if descending || grasping {
                 let (robot, other) = if r1 { (g1, g2) } else { (g2, g1) };
-                if self.ids.gripper_geom[robot] && touched.is_none() {
-                    touched = Some(other);
+                if self.ids.gripper_geom[robot] {
+                    if descending && touched.is_none() {
+                        touched = Some(other);
+                    }
+                    if grasping && self.monitor.first_object_touched.is_none() {
+                        self.monitor.first_object_touched = self.ids.geom_object[other];
+                    }
                 }
             }
         }

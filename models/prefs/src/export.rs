@@ -103,7 +103,11 @@ pub struct ExportOptions {
 
 /// The mirror image of `a` (see the module docs).
 pub fn flip_action(a: GraspAction) -> GraspAction {
-    GraspAction { rotation: (ROTATIONS - a.rotation % ROTATIONS) % ROTATIONS, row: a.row, col: HEIGHTMAP_SIZE - 1 - a.col }
+    GraspAction {
+        rotation: (ROTATIONS - a.rotation % ROTATIONS) % ROTATIONS,
+        row: a.row,
+        col: HEIGHTMAP_SIZE - 1 - a.col,
+    }
 }
 
 /// Writes the export of `store` into `out` (created; refused if it holds a manifest).

@@ -286,7 +286,8 @@ mod tests {
 
     #[test]
     fn noise_is_seeded_and_p_zero_or_one_is_exact() {
-        let cands = [empty(), with(|c| c.outcome.descent_collision = true), with(|c| c.outcome.success = false), good()];
+        let cands =
+            [empty(), with(|c| c.outcome.descent_collision = true), with(|c| c.outcome.success = false), good()];
         let cfg = OracleConfig::default();
         let clean = label(&cands, &cfg);
         let none = OracleNoise { probability: 0.0, seed: 3 };

@@ -171,7 +171,9 @@ impl Ranking {
         let mut ranks = [u8::MAX; CANDIDATES];
         for (place, &c) in order.iter().enumerate() {
             if c >= CANDIDATES || ranks[c] != u8::MAX {
-                return Err(PrefError::InvalidRanking(format!("{order:?} is not an order of the {CANDIDATES} candidates")));
+                return Err(PrefError::InvalidRanking(format!(
+                    "{order:?} is not an order of the {CANDIDATES} candidates"
+                )));
             }
             ranks[c] = place as u8;
         }

@@ -276,9 +276,7 @@ impl PrefStore {
         let kind_str: &str = kind.into();
         let existing: Option<(i64, String)> = self
             .conn
-            .query_row("SELECT id, kind FROM labelers WHERE name = ?1", [name.as_str()], |r| {
-                Ok((r.get(0)?, r.get(1)?))
-            })
+            .query_row("SELECT id, kind FROM labelers WHERE name = ?1", [name.as_str()], |r| Ok((r.get(0)?, r.get(1)?)))
             .optional()?;
         let id = match existing {
             Some((_, k)) if k != kind_str => {
@@ -290,7 +288,8 @@ impl PrefStore {
             }
             Some((id, _)) => id,
             None => {
-                self.conn.execute("INSERT INTO labelers (name, kind) VALUES (?1, ?2)", params![name.as_str(), kind_str])?;
+                self.conn
+                    .execute("INSERT INTO labelers (name, kind) VALUES (?1, ?2)", params![name.as_str(), kind_str])?;
                 self.conn.last_insert_rowid()
             }
         };
@@ -307,7 +306,8 @@ impl PrefStore {
             .map(|(id, name, kind)| {
                 Ok(Labeler {
                     id: LabelerId(id),
-                    name: LabelerName::parse(&name).map_err(|_| PrefError::Corrupt(format!("labeler name {name:?}")))?,
+                    name: LabelerName::parse(&name)
+                        .map_err(|_| PrefError::Corrupt(format!("labeler name {name:?}")))?,
                     kind: kind.parse().map_err(|_| PrefError::Corrupt(format!("labeler kind {kind:?}")))?,
                 })
             })
@@ -355,7 +355,9 @@ impl PrefStore {
         );
         match result {
             Ok(_) => Ok(self.conn.last_insert_rowid()),
-            Err(rusqlite::Error::SqliteFailure(e, _)) if e.extended_code.get() == rusqlite::ffi::SQLITE_CONSTRAINT_UNIQUE => {
+            Err(rusqlite::Error::SqliteFailure(e, _))
+                if e.extended_code.get() == rusqlite::ffi::SQLITE_CONSTRAINT_UNIQUE =>
+            {
                 let name: String =
                     self.conn.query_row("SELECT name FROM labelers WHERE id = ?1", [label.labeler.0], |r| r.get(0))?;
                 Err(PrefError::AlreadyLabelled { state: label.state.0, labeler: name })
