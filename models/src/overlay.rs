@@ -162,6 +162,25 @@ pub fn render_overlay(
     Ok(img)
 }
 
+/// The colour heightmap alone (`S x S`, row 0 at the top) with `chosen` drawn in white
+/// and `others` in cyan: one candidate's picture for people ranking candidates.
+pub fn render_grasps(
+    hm: &Heightmap,
+    chosen: &GraspAction,
+    others: &[GraspAction],
+    style: &OverlayStyle,
+) -> Result<RgbImage, ModelError> {
+    check_heightmap(hm, hm.size)?;
+    let s = hm.size;
+    let mut img = RgbImage { width: s, height: s, data: hm.color.clone() };
+    for (a, color) in others.iter().map(|a| (a, [60, 230, 230])).chain([(chosen, [255, 255, 255])]) {
+        if a.rotation < ROTATIONS {
+            gripper(&mut img, (a.col as f64, a.row as f64), a.rotation, style, color);
+        }
+    }
+    Ok(img)
+}
+
 /// Encodes an image as PNG bytes.
 pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, ModelError> {
     let mut out = Vec::new();

@@ -17,6 +17,7 @@ pub mod agreement;
 pub mod error;
 pub mod export;
 pub mod oracle;
+pub mod oracle_pass;
 pub mod pictures;
 pub mod record;
 pub mod schema;

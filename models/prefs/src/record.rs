@@ -69,9 +69,11 @@ pub enum ObjectFate {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Displacement {
     pub object: String,
-    /// Straight-line distance between the object's positions before and after, metres.
+    /// Straight-line distance between the object's positions before and after, metres;
+    /// 0 for a carried or lost object (its fate says where it went).
     pub moved_m: f64,
-    /// Rotation angle between its orientations before and after, radians.
+    /// Rotation angle between its orientations before and after, radians (0 when carried
+    /// or lost).
     pub rotated_rad: f64,
     pub fate: ObjectFate,
 }

@@ -158,6 +158,14 @@ impl PrefStore {
         count(&self.conn, "SELECT COUNT(*) FROM states WHERE collection_id = ?1", [collection.0])
     }
 
+    /// The highest episode index with a committed state in `collection` (where a resumed
+    /// collection picks up).
+    pub fn last_episode(&self, collection: CollectionId) -> PrefResult<Option<u32>> {
+        Ok(self.conn.query_row("SELECT MAX(episode) FROM states WHERE collection_id = ?1", [collection.0], |r| {
+            r.get::<_, Option<u32>>(0)
+        })?)
+    }
+
     /// Commits a state and its four candidates in one transaction.
     pub fn insert_state(&mut self, s: &NewState) -> PrefResult<StateId> {
         let tx = self.conn.transaction()?;

@@ -32,6 +32,7 @@
 
 pub mod actor;
 pub mod bench;
+pub mod collect;
 pub mod curves;
 pub mod dqn;
 pub mod engine;

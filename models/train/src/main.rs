@@ -12,6 +12,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+
+mod prefs_cli;
 use hpsg_models::contract::Provenance;
 use hpsg_sim::env::AttemptExecution;
 use hpsg_train::export::{export_to_file, policy_contract};
@@ -144,6 +146,28 @@ enum Command {
         #[arg(long)]
         hpsg: Option<PathBuf>,
     },
+    /// Collect preference states: the policy's argmax and 3 exploratory candidates per
+    /// state, each executed from the same snapshot with the full-arm primitive, with
+    /// ground truth and pictures, into a SQLite database (resumable).
+    Collect(prefs_cli::CollectArgs),
+    /// Label every state not yet labelled by the oracle with the paper's six guidelines,
+    /// applied to the recorded ground truth.
+    LabelOracle {
+        #[arg(long)]
+        db: PathBuf,
+        /// Swap adjacent places with this probability (simulated disagreement).
+        #[arg(long)]
+        noise: Option<f64>,
+        /// Seed of the noise.
+        #[arg(long, default_value_t = 1)]
+        noise_seed: u64,
+        /// Labeler name (default: `oracle`, or `oracle-p<noise>` with noise).
+        #[arg(long)]
+        labeler: Option<String>,
+    },
+    /// The preference dataset's export.
+    #[command(subcommand)]
+    Prefs(prefs_cli::PrefsCommand),
 }
 
 /// Network shape.
@@ -362,6 +386,11 @@ fn main() -> Result<()> {
             hpsg_train::eval::write_eval(&e, &out)?;
             print!("{}", hpsg_train::eval::markdown(&e));
         }
+        Command::Collect(args) => prefs_cli::run_collect(args)?,
+        Command::LabelOracle { db, noise, noise_seed, labeler } => {
+            prefs_cli::run_label_oracle(db, noise, noise_seed, labeler)?
+        }
+        Command::Prefs(command) => prefs_cli::run_prefs(command)?,
     }
     Ok(())
 }

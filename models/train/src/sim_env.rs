@@ -129,6 +129,21 @@ impl SimGraspEnv {
         &mut self.env
     }
 
+    /// The calibration the cell is seen and planned through.
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
+    }
+
+    /// The twin's grasp primitive, which the planner plans every action for.
+    pub fn primitive(&self) -> &GraspPrimitiveConfig {
+        &self.primitive
+    }
+
+    /// The safety layer every grasp runs behind (the cell's motion guard).
+    pub fn guard(&self) -> &MotionGuard {
+        &self.guard
+    }
+
     /// Metres from `(x, y)` to the nearest object still in the workspace (table plane).
     fn nearest_object_m(&self, x: f64, y: f64) -> Option<f64> {
         self.env
@@ -141,14 +156,21 @@ impl SimGraspEnv {
     }
 
     fn finish(&mut self, outcome: GraspOutcome) -> StepResult {
+        let done = self.count_attempt(outcome.scene_changed);
+        StepResult { outcome, done }
+    }
+
+    /// Counts an attempt run (or refused) outside [`GraspEnv::step`] under the episode
+    /// rules, and says whether the episode is over. The preference collector runs its
+    /// candidates itself and counts the one the episode goes on from.
+    pub fn count_attempt(&mut self, scene_changed: bool) -> bool {
         self.attempts += 1;
-        self.unchanged = if outcome.scene_changed { 0 } else { self.unchanged + 1 };
-        let done = self.is_cleared()
+        self.unchanged = if scene_changed { 0 } else { self.unchanged + 1 };
+        self.observed = false;
+        self.is_cleared()
             || self.env.episode().status.is_over()
             || self.attempts >= self.rules.max_attempts
-            || self.unchanged >= self.rules.stuck_after;
-        self.observed = false;
-        StepResult { outcome, done }
+            || self.unchanged >= self.rules.stuck_after
     }
 }
 
