@@ -149,7 +149,7 @@ pub fn export(store: &PrefStore, out: &Path, options: &ExportOptions) -> PrefRes
             Some(c) => c,
             None => {
                 let s = store.state(l.state)?;
-                action.entry(l.state).or_insert(s.candidates.map(|c| c.action))
+                action.entry(l.state).or_insert(s.state.candidates.map(|c| c.action))
             }
         };
         let side = if val_states.contains(&l.state) { &mut val } else { &mut train };

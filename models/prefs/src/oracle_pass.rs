@@ -31,7 +31,7 @@ pub fn label_unlabelled(
     let mut pass = OraclePass::default();
     while let Some(id) = store.next_unlabelled(labeler.id)? {
         let state = store.state(id)?;
-        let l = noisy_label(&state.candidates, cfg, noise, id);
+        let l = noisy_label(&state.state.candidates, cfg, noise, id);
         store.insert_label(&NewLabel {
             state: id,
             labeler: labeler.id,

@@ -138,16 +138,11 @@ pub struct NewState {
     pub candidates: [Candidate; CANDIDATES],
 }
 
-/// A stored state, read back.
+/// A stored state, read back: its row id and what was stored.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StateRecord {
     pub id: StateId,
-    pub collection: CollectionId,
-    pub episode: u32,
-    pub step: u32,
-    pub episode_seed: u64,
-    pub objects_in_scene: u32,
-    pub candidates: [Candidate; CANDIDATES],
+    pub state: NewState,
 }
 
 /// A ranking of the four candidates: `ranks[i]` is candidate `i`'s place, 0 the most

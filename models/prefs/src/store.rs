@@ -275,7 +275,10 @@ impl PrefStore {
             .try_into()
             .map_err(|_| PrefError::Corrupt(format!("state {id}: candidates {indices:?}, not 0..{CANDIDATES}")))?;
         let (collection, episode, step, episode_seed, objects_in_scene) = head;
-        Ok(StateRecord { id, collection, episode, step, episode_seed, objects_in_scene, candidates })
+        Ok(StateRecord {
+            id,
+            state: NewState { collection, episode, step, episode_seed, objects_in_scene, candidates },
+        })
     }
 
     /// The labeler called `name`, created as `kind` if new; an existing labeler of the

@@ -82,8 +82,8 @@ fn states_round_trip_with_candidates_and_displacements() {
     let s = state(c, 0, 0);
     let id = store.insert_state(&s).unwrap();
     let back = store.state(id).unwrap();
-    assert_eq!(back.candidates, s.candidates);
-    assert_eq!((back.episode, back.step, back.episode_seed, back.objects_in_scene), (0, 0, 1000, 10));
+    assert_eq!(back.state, s);
+    assert_eq!((back.state.episode_seed, back.state.objects_in_scene), (1000, 10));
     assert!(store.has_state(c, 0, 0).unwrap());
     assert!(!store.has_state(c, 0, 1).unwrap());
     // The same (collection, episode, step) twice is refused and leaves one state.
@@ -181,7 +181,7 @@ fn oracle_labels_export_to_c42_pairs_times_rankings_times_two() {
         let id = store.insert_state(&state(c, step / 5, step % 5)).unwrap();
         write_heightmaps(&store, id);
         let s = store.state(id).unwrap();
-        let l = label(&s.candidates, &OracleConfig::default());
+        let l = label(&s.state.candidates, &OracleConfig::default());
         if let Verdict::Ranked(r) = l.verdict {
             strict += r.strict_pairs().count();
         }
@@ -274,8 +274,8 @@ fn kill_9_loses_no_committed_state_or_label() {
     let labels = store.labels().unwrap();
     for (state, label) in &committed {
         let s = store.state(StateId(*state)).expect("a committed state is there");
-        assert_eq!(s.candidates.len(), 4);
-        assert_eq!(s.candidates[1].outcome.displacements.len(), 2);
+        assert_eq!(s.state.candidates.len(), 4);
+        assert_eq!(s.state.candidates[1].outcome.displacements.len(), 2);
         assert!(labels.iter().any(|l| l.id == *label && l.state.0 == *state), "label {label} lost");
     }
     // Nothing half-written: every state has all its candidates (state() checks it).

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use hpsg_prefs::export::read_pairs;
 use hpsg_prefs::pictures::Picture;
-use hpsg_prefs::{PrefStore, StateRecord, Verdict};
+use hpsg_prefs::{PrefStore, Verdict};
 
 const STATES: u64 = 3;
 
@@ -38,7 +38,7 @@ fn rows(db: &Path) -> Vec<(u32, u32, u64, String)> {
         .unwrap()
         .into_iter()
         .map(|id| {
-            let s: StateRecord = store.state(id).unwrap();
+            let s = store.state(id).unwrap().state;
             (s.episode, s.step, s.episode_seed, format!("{:?}", s.candidates))
         })
         .collect()
@@ -59,7 +59,7 @@ fn collect_resume_after_kill_label_and_export() {
     let ids = store.state_ids().unwrap();
     assert_eq!(ids.len() as u64, STATES);
     for &id in &ids {
-        let s = store.state(id).unwrap();
+        let s = store.state(id).unwrap().state;
         assert_eq!(s.candidates[0].kind, hpsg_prefs::CandidateKind::Argmax);
         assert!(s.candidates[0].q_value >= s.candidates[1].q_value, "the argmax has the highest Q");
         let actions: Vec<_> = s.candidates.iter().map(|c| c.action).collect();
