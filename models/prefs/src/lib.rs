@@ -21,6 +21,7 @@ pub mod oracle_pass;
 pub mod pictures;
 pub mod record;
 pub mod schema;
+pub mod stats;
 pub mod store;
 
 pub use error::{PrefError, PrefResult};

@@ -480,3 +480,11 @@ fn label_from_row(r: &Row<'_>) -> rusqlite::Result<PrefResult<LabelRecord>> {
         created_at,
     }))
 }
+
+/// Queries for the labelling page's stats view (see [`crate::stats`]).
+impl PrefStore {
+    /// Every labeler's totals and every pair's agreement, from the stored labels.
+    pub fn stats(&self) -> PrefResult<crate::stats::Stats> {
+        Ok(crate::stats::compute(&self.labelers()?, &self.labels()?))
+    }
+}
