@@ -10,6 +10,8 @@
 #   .deps/assets/robosuite/                  UR5e + Robotiq 2F-85 MJCF assets (MIT)
 #   .deps/venv/                              Python peers used by the tests
 #                                            (iceoryx2, onnxruntime, numpy, pymodbus)
+#   Debian packages (apt-get): EGL + Mesa for the offscreen renderer; chromium and
+#                                            chromium-driver for hpsg-label's browser test
 #
 # .cargo/config.toml points MUJOCO_DYNAMIC_LINK_DIR and ORT_DYLIB_PATH at these paths,
 # so nobody has to export anything by hand.
@@ -36,9 +38,10 @@ fetch() { # name==version
   ls "$WHEELS"/"${name//-/_}"-"$ver"* "$WHEELS"/"$name"-"$ver"* 2>/dev/null | head -n1
 }
 
-# --- headless GL (EGL + Mesa llvmpipe) for MuJoCo's offscreen renderer -----------------
+# --- headless GL (EGL + Mesa llvmpipe) for MuJoCo's offscreen renderer, and headless ----
+# --- Chromium + chromedriver for the labelling page's browser test (models/label) ------
 need_pkgs=()
-for p in libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libgles2; do
+for p in libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libgles2 chromium chromium-driver; do
   dpkg -s "$p" >/dev/null 2>&1 || need_pkgs+=("$p")
 done
 if [ ${#need_pkgs[@]} -gt 0 ]; then
