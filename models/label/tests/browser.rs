@@ -1,8 +1,9 @@
 //! The labelling page in a real browser: headless Chromium driven through chromedriver
 //! (WebDriver, `fantoccini`). A labeler logs in by name, ranks three states from the
-//! keyboard (one with a Backspace inside the ranking), skips one with S, and reorders one
-//! by drag and drop; then the rows in SQLite must be exactly what was typed. Screenshots
-//! go to `<target>/test-artifacts/`.
+//! keyboard (one with a Backspace inside the ranking, one with its deciding guideline
+//! marked by Shift+3, one by a click), skips one with S, and reorders one by drag and
+//! drop; then the rows in SQLite must be exactly what was typed. Screenshots go to
+//! `<target>/test-artifacts/`.
 //!
 //! Needs Debian's `chromium` and `chromium-driver` (`scripts/setup.sh` installs them);
 //! without them this test fails and says so. `HPSG_CHROMIUM` and `HPSG_CHROMEDRIVER`
@@ -136,6 +137,21 @@ async fn session(client: &Client, base: &str, states: &[i64]) {
     press(client, &['3', '1', '4', '2']).await;
     assert_eq!(ranking_row(client).await, (vec![2, 0, 3, 1], 4));
     assert!(text(client, "#place2").await.contains("1st"));
+    // Shift+3 marks guideline 3 as the deciding one (and ranks nothing).
+    let shift: char = Key::Shift.into();
+    let mut seq = KeyActions::new("keyboard".into());
+    for action in [
+        KeyAction::Down { value: shift },
+        KeyAction::Down { value: '3' },
+        KeyAction::Up { value: '3' },
+        KeyAction::Up { value: shift },
+    ] {
+        seq = seq.then(action);
+    }
+    client.perform_actions(seq).await.expect("shift+3");
+    let chosen = client.find(Locator::Css("#rules li.chosen")).await.expect("a chosen guideline");
+    assert_eq!(chosen.attr("data-rule").await.expect("attr").as_deref(), Some("3"));
+    assert_eq!(ranking_row(client).await, (vec![2, 0, 3, 1], 4));
     press(client, &[Key::Enter.into()]).await;
 
     // State 2: 2, 4, Backspace (undoes the 4), 1, 4, 3, Enter: order 2, 1, 4, 3.
@@ -235,7 +251,7 @@ async fn label_in_headless_chromium() {
     assert_eq!(
         got,
         vec![
-            (states[0], ranked([2, 0, 3, 1]), None),
+            (states[0], ranked([2, 0, 3, 1]), Some(Rule::Slope)),
             (states[1], ranked([1, 0, 3, 2]), None),
             (states[2], Verdict::Skip, Some(Rule::Success)),
             (states[3], ranked([3, 2, 1, 0]), Some(Rule::Collision)),
