@@ -100,6 +100,11 @@ main.narrow{max-width:640px;margin:40px auto;background:#fff;border-radius:10px;
 figure{margin:0 0 6px}
 figure img{display:block;width:100%;height:auto;max-height:max(160px,calc((100vh - 440px) / 2));object-fit:contain;border-radius:4px;min-height:40px}
 figure img.strip{max-height:none}
+figure img{cursor:zoom-in}
+#zoom{position:fixed;inset:0;z-index:10;background:#000d;display:flex;flex-direction:column;align-items:center;justify-content:center;cursor:zoom-out}
+#zoom[hidden]{display:none}
+#zoom img{width:96vw;height:86vh;object-fit:contain}
+#zoom p{color:#e5e7eb;margin:8px 0 0;font-size:13px}
 figcaption{font-size:11px;color:#6b7280;text-transform:uppercase;letter-spacing:.04em}
 .rankbar{position:sticky;top:0;z-index:2;margin-bottom:12px;box-shadow:0 1px 4px #0002;background:#fff;border-radius:10px;padding:10px 14px;display:flex;flex-wrap:wrap;align-items:center;gap:10px}
 .rankbar .label{font-weight:600}

@@ -7,7 +7,8 @@
 //! guideline that decided. The ranking row below the candidates can also be reordered by
 //! dragging; a drop sets the whole row as the ranking. The script measures the time from
 //! showing the page to submitting, posts the label to `/api/labels` and loads the next
-//! state. Plain HTML and a small inline script: no build step.
+//! state. A click on a picture shows it enlarged (Esc closes). Plain HTML and a small
+//! inline script: no build step.
 
 use hpsg_prefs::{CANDIDATES, CandidateKind, LabelerName, Rule, StateRecord};
 use serde::{Deserialize, Serialize};
@@ -117,10 +118,11 @@ pub fn label_page(name: &LabelerName, state: &StateRecord, progress: &ProgressVi
          <div class=\"cards\">{cards}</div>\
          <p class=\"help\">Press <kbd>1</kbd>&ndash;<kbd>4</kbd> in order of preference (first press = best), \
          <kbd>Backspace</kbd> to undo a press, <kbd>S</kbd> to skip, <kbd>Enter</kbd> to submit. \
-         Or drag the chips in the ranking row into your order.</p></div>\
+         Or drag the chips in the ranking row into your order. Click a picture to enlarge it.</p></div>\
          <aside><h2>Guidelines, by priority</h2><ol id=\"rules\">{rules}</ol>\
          <p class=\"hint\">Optional: mark the guideline that decided with <kbd>Shift</kbd>+<kbd>1</kbd>&ndash;<kbd>6</kbd> \
          or a click. A skip counts as guideline 6 unless you mark another.</p></aside></div></main>\
+         <div id=\"zoom\" hidden><img id=\"zoomimg\" alt=\"enlarged picture\"><p>Esc or a click closes</p></div>\
          <script>{SCRIPT}</script>",
         header = header(Some(name), progress),
         name = escape(name.as_str()),
@@ -206,7 +208,12 @@ const SCRIPT: &str = r#"
     }
   }
 
+  const zoom = document.getElementById('zoom'), zoomImg = document.getElementById('zoomimg');
+  for (const img of document.querySelectorAll('figure img')) img.addEventListener('click', () => { zoomImg.src = img.src; zoom.hidden = false; });
+  zoom.addEventListener('click', () => { zoom.hidden = true; });
+
   document.addEventListener('keydown', e => {
+    if (!zoom.hidden && e.key === 'Escape') { zoom.hidden = true; e.preventDefault(); return; }
     if (busy || e.ctrlKey || e.altKey || e.metaKey) return;
     const digit = /^Digit([1-9])$/.exec(e.code);
     if (e.shiftKey && digit && Number(digit[1]) <= 6) { toggleRule(Number(digit[1])); e.preventDefault(); return; }

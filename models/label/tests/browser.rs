@@ -1,9 +1,9 @@
 //! The labelling page in a real browser: headless Chromium driven through chromedriver
 //! (WebDriver, `fantoccini`). A labeler logs in by name, ranks three states from the
 //! keyboard (one with a Backspace inside the ranking, one with its deciding guideline
-//! marked by Shift+3, one by a click), skips one with S, and reorders one by drag and
-//! drop; then the rows in SQLite must be exactly what was typed. Screenshots go to
-//! `<target>/test-artifacts/`.
+//! marked by Shift+3, one by a click), enlarges a picture, skips one with S, and reorders
+//! one by drag and drop; then the rows in SQLite must be exactly what was typed.
+//! Screenshots go to `<target>/test-artifacts/`.
 //!
 //! Needs Debian's `chromium` and `chromium-driver` (`scripts/setup.sh` installs them);
 //! without them this test fails and says so. `HPSG_CHROMIUM` and `HPSG_CHROMEDRIVER`
@@ -164,8 +164,16 @@ async fn session(client: &Client, base: &str, states: &[i64]) {
     press(client, &[Key::Enter.into()]).await;
     press(client, &['1', '4', '3', Key::Enter.into()]).await;
 
-    // State 3: S skips.
+    // State 3: a click enlarges a front view, Esc closes it; then S skips.
     wait_for_state(client, states[2]).await;
+    client.find(Locator::Css("#card0 img.strip")).await.expect("front view").click().await.expect("click it");
+    let zoomed = client.find(Locator::Id("zoomimg")).await.expect("zoom picture");
+    assert!(zoomed.is_displayed().await.expect("displayed?"), "a click shows the picture enlarged");
+    let src = zoomed.attr("src").await.expect("src").unwrap_or_default();
+    assert!(src.ends_with(&format!("/picture/{}/0/front", states[2])), "{src}");
+    save_screenshot(client, "label-zoom.png").await;
+    press(client, &[Key::Escape.into()]).await;
+    assert!(!zoomed.is_displayed().await.expect("displayed?"), "Esc closes the enlarged picture");
     press(client, &['s']).await;
 
     // State 4: 4, 3, the deciding guideline by a click, a screenshot, then 2, 1, Enter.
