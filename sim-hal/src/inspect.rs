@@ -109,7 +109,7 @@ pub fn principal_axis_yaw(rotation: &Matrix3<f64>, inertia: &[f64; 3]) -> Option
     let mean = (xx + yy) / 2.0;
     let spread = (((xx - yy) / 2.0).powi(2) + xy * xy).sqrt();
     let (major, minor) = (mean + spread, mean - spread);
-    if !(major > 0.0) || minor / major > ROUND_FOOTPRINT_RATIO {
+    if major.is_nan() || major <= 0.0 || minor / major > ROUND_FOOTPRINT_RATIO {
         return None;
     }
     Some(0.5 * (2.0 * xy).atan2(xx - yy))

@@ -183,7 +183,7 @@ pub fn collect(cfg: &CollectConfig, progress: Progress<'_>) -> Result<CollectSum
 
 /// The seed episode `episode` of a collection seeded `seed` resets with.
 pub fn episode_seed(seed: u64, episode: u32) -> u64 {
-    mix(seed, u64::from(episode), 0xC011_EC7)
+    mix(seed, u64::from(episode), 0x0C01_1EC7)
 }
 
 /// Where one candidate's pictures go, and the other candidates drawn beside it.
