@@ -154,6 +154,15 @@ impl Default for FrontCamera {
     }
 }
 
+impl FrontCamera {
+    /// A close view of the workspace from the front, for people judging single grasp
+    /// attempts (the preference collection's film): the 0.45 m workspace and the gripper
+    /// above it fill the frame, where the default view shows the whole cell.
+    pub fn close_up() -> Self {
+        Self { width: 640, height: 480, fovy_deg: 52.0, position_m: [1.08, 0.0, 0.58], look_at_m: [0.5, 0.0, 0.14] }
+    }
+}
+
 /// The drop-off bin (outside the camera's view, reachable).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -10,7 +10,7 @@
 //! 3. snapshot the scene; for each candidate, restored to the snapshot: the ground truth
 //!    under the grasp ([`hpsg_sim::inspect`]), the planner (a refused action is not
 //!    executed: it changes nothing and succeeds at nothing), the attempt filmed from the
-//!    front, then the heightmap after;
+//!    front ([`FrontCamera::close_up`]), then the heightmap after;
 //! 4. the exploratory candidates run first and **the argmax last**, so the episode goes on
 //!    from the argmax's outcome, as the policy itself would have gone on;
 //! 5. the pictures are written into the state's folder, then the state and its four
@@ -41,8 +41,9 @@ use hpsg_prefs::{
     CANDIDATES, Candidate, CandidateKind, CollectionId, Displacement, GraspGeometry, NewState, ObjectFate, Outcome,
     PrefStore,
 };
-use hpsg_sim::env::AttemptExecution;
 use hpsg_sim::env::film::{DEFAULT_FILM_PHASES, FrontFilm};
+use hpsg_sim::env::{AttemptExecution, EnvConfig};
+use hpsg_sim::scene::FrontCamera;
 use hpsg_sim::{HOME_JOINTS, ObjectState};
 use nalgebra::{Quaternion, UnitQuaternion};
 use sha2::{Digest, Sha256};
@@ -100,7 +101,11 @@ pub fn collect(cfg: &CollectConfig, progress: Progress<'_>) -> Result<CollectSum
         .map_err(|e| TrainError::Config(format!("model {}: {e}", cfg.model.display())))?;
     let mut store = PrefStore::create(&cfg.db).map_err(prefs_err)?;
     let collection = store.collection(&spec).map_err(prefs_err)?;
-    let mut env = SimGraspEnv::new(&cfg.scenario, &cfg.calibration, cfg.rules, AttemptExecution::Full)?;
+    let scenario = cfg.scenario.parse().map_err(|e| TrainError::Config(format!("scenario '{}': {e}", cfg.scenario)))?;
+    let mut env_config =
+        EnvConfig { scenario, rules: cfg.rules, execution: AttemptExecution::Full, ..EnvConfig::default() };
+    env_config.cell.scene.front_camera = FrontCamera::close_up();
+    let mut env = SimGraspEnv::with_config(&cfg.calibration, env_config)?;
     let size = env.heightmap_size();
     pipeline
         .set_workspace_mask(&vec![true; size * size])

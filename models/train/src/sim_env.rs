@@ -93,11 +93,17 @@ impl SimGraspEnv {
     ) -> Result<Self, TrainError> {
         let scenario: Scenario =
             scenario.parse().map_err(|e| TrainError::Config(format!("scenario '{scenario}': {e}")))?;
+        Self::with_config(calibration, EnvConfig { scenario, rules, execution, ..EnvConfig::default() })
+    }
+
+    /// The sim cell built from `config` (its episode rules included), seen through the
+    /// calibration file `calibration`.
+    pub fn with_config(calibration: &Path, config: EnvConfig) -> Result<Self, TrainError> {
+        let rules = config.rules;
         let calibration = Calibration::from_file(calibration)
             .map_err(|e| TrainError::Config(format!("calibration {}: {e}", calibration.display())))?;
         let projector = HeightmapProjector::new(&calibration)
             .map_err(|e| TrainError::Config(format!("heightmap projection of the calibration: {e}")))?;
-        let config = EnvConfig { scenario, rules, execution, ..EnvConfig::default() };
         let env = SimEnv::new(config).map_err(env_err("starting the MuJoCo cell"))?;
         // Frames are validated right after rendering; the age limit guards against clocks,
         // not against a slow renderer, so it is generous here.
