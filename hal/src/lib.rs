@@ -9,7 +9,9 @@
 //! * the device traits [`arm::Arm`] and [`gripper::Gripper`], the grasp primitive that
 //!   executes a planned grasp ([`grasp`]), all three under [`devices`];
 //! * UR5e kinematics ([`kinematics`]), poses ([`geometry`]) and the device link to a device
-//!   process ([`link`]).
+//!   process ([`link`]);
+//! * the real Robotiq 2F-85 driver over Modbus RTU, and a fake 2F-85 on a pseudo-terminal
+//!   ([`robotiq`]).
 //!
 //! What it must not do: depend on calibration, models, the simulator or the controller.
 //! Everything else in the workspace depends on this crate, never the other way round.
@@ -25,6 +27,7 @@ pub mod grasp;
 pub mod gripper;
 pub mod kinematics;
 pub mod link;
+pub mod robotiq;
 pub mod transport;
 
 /// The most used items, for `use hpsg_hal::prelude::*`.
