@@ -3,6 +3,7 @@
 //! RTU client of the fake and as a Modbus RTU server the driver talks to.
 
 use hpsg_hal::gripper::{ActivationStatus, Gripper, GripperError, GripperFault, ObjectDetection};
+use hpsg_hal::robotiq::frame::ExceptionCode;
 use hpsg_hal::robotiq::{FakeConfig, FakeInjection, FakeRobotiq, Robotiq2f85, Robotiq2f85Config};
 use serialport::{SerialPort, TTYPort};
 use std::io::{Read, Write};
@@ -102,6 +103,20 @@ fn a_bad_crc_is_retried_then_reported() {
     assert_eq!(fake.requests() - before, 3, "three attempts");
     let GripperError::Communication(msg) = &err else { panic!("{err:?}") };
     assert!(msg.contains("CRC mismatch"), "{msg}");
+}
+
+#[test]
+fn a_modbus_exception_is_reported_at_once_without_retry() {
+    let fake = FakeRobotiq::spawn(FakeConfig { comm_timeout: Duration::from_secs(60), ..FakeConfig::default() })
+        .expect("fake");
+    let config = Robotiq2f85Config { keepalive_period: Duration::from_secs(60), ..Robotiq2f85Config::new(fake.path()) };
+    let mut gripper = Robotiq2f85::open(config).expect("driver");
+    fake.set_injection(FakeInjection::Exception(ExceptionCode::ServerDeviceBusy));
+    let before = fake.requests();
+    let err = gripper.activate().expect_err("the device refuses");
+    assert_eq!(fake.requests() - before, 1, "an exception is the device's answer: no retry");
+    let GripperError::Communication(msg) = &err else { panic!("{err:?}") };
+    assert!(msg.contains("Modbus exception 0x06 (ServerDeviceBusy) to function 0x04"), "{msg}");
 }
 
 #[test]

@@ -13,7 +13,8 @@
 //!   (1 s) without a valid request faults with `gFLT` 0x09 and stops the fingers, until a
 //!   reset (`rACT` 0);
 //! * a go-to before activation completes reports `gFLT` 0x05 (0x07 without `rACT`);
-//! * injected faults ([`FakeInjection`]): stop answering, or answer with a bad CRC.
+//! * injected faults ([`FakeInjection`]): stop answering, answer with a bad CRC, or answer
+//!   with a Modbus exception.
 //!
 //! Requests with a bad CRC or for another unit are dropped unanswered, as on a Modbus
 //! line; reads outside 0x07D0..=0x07D2 and writes outside 0x03E8..=0x03EA get exception 02.
@@ -66,6 +67,8 @@ pub enum FakeInjection {
     BadCrc,
     /// Corrupt the CRC of the next answer only.
     BadCrcOnce,
+    /// Answer every request with this Modbus exception.
+    Exception(ExceptionCode),
 }
 
 /// Finger travel speed in position counts per second for `rSP` (20..150 mm/s over the
@@ -365,7 +368,12 @@ fn serve(master: &mut TTYPort, shared: &Mutex<Shared>, stop: &AtomicBool) {
             }
             s.requests += 1;
             s.device.last_request_at = Some(now);
-            let mut answer = s.device.answer(&request, now);
+            let mut answer = match s.injection {
+                FakeInjection::Exception(code) => {
+                    Response::encode_exception(s.device.config.unit_id, request.function().code(), code)
+                }
+                _ => s.device.answer(&request, now),
+            };
             match s.injection {
                 FakeInjection::Silent => continue,
                 FakeInjection::BadCrc => corrupt(&mut answer),
@@ -373,7 +381,7 @@ fn serve(master: &mut TTYPort, shared: &Mutex<Shared>, stop: &AtomicBool) {
                     corrupt(&mut answer);
                     s.injection = FakeInjection::None;
                 }
-                FakeInjection::None => {}
+                FakeInjection::None | FakeInjection::Exception(_) => {}
             }
             s.answers += 1;
             if master.write_all(&answer).and_then(|()| master.flush()).is_err() {

@@ -562,6 +562,32 @@ mod tests {
         assert_eq!(Request::read(9, ReadFunction::Input, 0, 17), Err(FrameError::RegisterCount(17)));
     }
 
+    proptest::proptest! {
+        #[test]
+        fn requests_and_responses_round_trip(
+            unit in 0u8..=247,
+            address in proptest::prelude::any::<u16>(),
+            values in proptest::collection::vec(proptest::prelude::any::<u16>(), 1..=MAX_REGISTERS),
+        ) {
+            let write = Request::write_multiple(unit, address, &values).unwrap();
+            proptest::prop_assert_eq!(Request::decode(&write.encode()).unwrap(), write.clone());
+            let ack = Response::WriteMultiple { unit, address, count: values.len() as u16 };
+            proptest::prop_assert_eq!(Response::decode_for(&ack.encode(), &write).unwrap(), ack);
+            let read = Request::read(unit, ReadFunction::Input, address, values.len() as u16).unwrap();
+            proptest::prop_assert_eq!(Request::decode(&read.encode()).unwrap(), read.clone());
+            let answer = Response::Read { unit, function: ReadFunction::Input, values: Registers::from_slice(&values).unwrap() };
+            proptest::prop_assert_eq!(Response::decode_for(&answer.encode(), &read).unwrap(), answer);
+        }
+
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..64)) {
+            let poll = Request::read(9, ReadFunction::Input, 0x07D0, 3).unwrap();
+            let _ = Response::decode_for(&bytes, &poll);
+            let _ = Request::decode(&bytes);
+            let _ = Response::frame_len(&bytes);
+        }
+    }
+
     #[test]
     fn frame_len_from_prefix() {
         assert_eq!(Request::frame_len(&[9]), Ok(None));
