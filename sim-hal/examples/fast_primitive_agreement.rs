@@ -14,7 +14,10 @@
 use hpsg_hal::devices::GraspPhase;
 use hpsg_sim::prelude::*;
 use hpsg_sim::scene::DriveMode;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
+
+#[path = "common/grasps.rs"]
+mod grasps;
 use serde_json::json;
 
 fn env(execution: AttemptExecution, drive: DriveMode) -> Result<SimEnv, SimError> {
@@ -144,20 +147,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             if n >= grasps {
                 break;
             }
-            let cmd = if k == 0 {
-                match full.env.oracle_grasp() {
-                    Some(c) => c,
-                    None => continue,
-                }
-            } else {
-                let o = &poses[rng.gen_range(0..poses.len())].0;
-                GraspCommand::new(
-                    o[0] + rng.gen_range(-0.03..0.03),
-                    o[1] + rng.gen_range(-0.03..0.03),
-                    (o[2] - 0.005).max(0.012),
-                    rng.gen_range(0..8) as f64 * std::f64::consts::PI / 8.0,
-                )?
-            };
+            let Some(cmd) = grasps::scene_grasp(&full.env, &poses, k, &mut rng)? else { continue };
             // Grasps the planner refuses (here or 0.5 mm away) are left out.
             let Some(plan) = full.plan(&cmd, &cal) else { continue };
             let Some(plans) = others.iter().map(|m| m.plan(&cmd, &cal)).collect::<Option<Vec<_>>>() else {
@@ -169,27 +159,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let b = m.run(plan, &cal)?;
                 m.compare(&a, &b);
                 if m.dx == 0.0 && (verdicts(&a) != verdicts(&b) || a.lost != b.lost || a.carried != b.carried) {
+                    let side = |name: &str, x: &SimAttempt| {
+                        format!(
+                            "{name} s{} c{} ch{} lifted {} carried {:?} lost {:?}",
+                            x.record.success as u8,
+                            x.record.collision as u8,
+                            verdicts(x).2 as u8,
+                            x.record.report.object_detected_after_lift as u8,
+                            x.carried,
+                            x.lost,
+                        )
+                    };
                     let line = format!(
-                        "{} differs: seed {seed} grasp {k} ({:.3}, {:.3}, {:.3}, {:.0} deg): full s{} c{} ch{} \
-                         lifted {} carried {:?} lost {:?} | {} s{} c{} ch{} lifted {} carried {:?} lost {:?}",
+                        "{} differs: seed {seed} grasp {k} ({:.3}, {:.3}, {:.3}, {:.0} deg): {} | {}",
                         m.name,
                         cmd.x,
                         cmd.y,
                         cmd.z,
                         cmd.yaw.to_degrees(),
-                        a.record.success as u8,
-                        a.record.collision as u8,
-                        verdicts(&a).2 as u8,
-                        a.record.report.object_detected_after_lift as u8,
-                        a.carried,
-                        a.lost,
-                        m.name,
-                        b.record.success as u8,
-                        b.record.collision as u8,
-                        verdicts(&b).2 as u8,
-                        b.record.report.object_detected_after_lift as u8,
-                        b.carried,
-                        b.lost,
+                        side("full", &a),
+                        side(m.name, &b),
                     );
                     println!("{line}");
                     differences.push(line);

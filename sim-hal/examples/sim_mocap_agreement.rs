@@ -7,7 +7,10 @@
 
 use hpsg_sim::prelude::*;
 use hpsg_sim::scene::DriveMode;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
+
+#[path = "common/grasps.rs"]
+mod grasps;
 
 fn env(drive: DriveMode) -> Result<SimEnv, SimError> {
     let mut config = EnvConfig::default();
@@ -40,20 +43,7 @@ fn main() -> Result<(), SimError> {
         twin.reset_with(specs, &poses)?;
         let (snap_arm, snap_mocap, snap_twin) = (arm.snapshot(), mocap.snapshot(), twin.snapshot());
         for k in 0..per_scene {
-            let cmd = if k == 0 {
-                match arm.oracle_grasp() {
-                    Some(c) => c,
-                    None => continue,
-                }
-            } else {
-                let o = &poses[rng.gen_range(0..poses.len())].0;
-                GraspCommand::new(
-                    o[0] + rng.gen_range(-0.03..0.03),
-                    o[1] + rng.gen_range(-0.03..0.03),
-                    (o[2] - 0.005).max(0.012),
-                    rng.gen_range(0..8) as f64 * std::f64::consts::PI / 8.0,
-                )?
-            };
+            let Some(cmd) = grasps::scene_grasp(&arm, &poses, k, &mut rng)? else { continue };
             arm.restore(&snap_arm)?;
             mocap.restore(&snap_mocap)?;
             let a = arm.execute_pose(&cmd, &cal)?;
