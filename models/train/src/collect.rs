@@ -124,11 +124,18 @@ pub fn collect(cfg: &CollectConfig, progress: Progress<'_>) -> Result<CollectSum
         episodes += 1;
         let mut step = 0u32;
         let mut over = false;
+        // After a collected state the argmax ran last, so `after` already holds the next
+        // state's observation; a fast-forwarded state rendered nothing after its grasp.
+        let mut next_observed = false;
         while !over {
             if states >= cfg.states {
                 break 'episodes;
             }
-            env.observe(&mut before)?;
+            if next_observed {
+                std::mem::swap(&mut before, &mut after);
+            } else {
+                env.observe(&mut before)?;
+            }
             let q = pipeline.infer(&before).map_err(|e| TrainError::Env(format!("policy: {e}")))?;
             scored.clear();
             if candidates(q.view(), CANDIDATES, &rule, &mut scored) < CANDIDATES {
@@ -141,6 +148,7 @@ pub fn collect(cfg: &CollectConfig, progress: Progress<'_>) -> Result<CollectSum
                 let changed = execute_plain(&mut env, &before, chosen[0].action)?;
                 over = env.count_attempt(changed);
                 fast_forwarded += 1;
+                next_observed = false;
             } else {
                 let dir = store.state_dir(collection, episode, step);
                 if dir.exists() {
@@ -170,6 +178,7 @@ pub fn collect(cfg: &CollectConfig, progress: Progress<'_>) -> Result<CollectSum
                 };
                 store.insert_state(&state).map_err(prefs_err)?;
                 states += 1;
+                next_observed = true;
                 progress(states, cfg.states);
             }
             step += 1;
