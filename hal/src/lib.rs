@@ -11,7 +11,8 @@
 //! * UR5e kinematics ([`kinematics`]), poses ([`geometry`]) and the device link to a device
 //!   process ([`link`]);
 //! * the real Robotiq 2F-85 driver over Modbus RTU, and a fake 2F-85 on a pseudo-terminal
-//!   ([`robotiq`]).
+//!   ([`robotiq`]);
+//! * the UR controller link: the RTDE protocol codec and the controller modes ([`ur`]).
 //!
 //! What it must not do: depend on calibration, models, the simulator or the controller.
 //! Everything else in the workspace depends on this crate, never the other way round.
@@ -29,6 +30,7 @@ pub mod kinematics;
 pub mod link;
 pub mod robotiq;
 pub mod transport;
+pub mod ur;
 
 /// The most used items, for `use hpsg_hal::prelude::*`.
 pub mod prelude {
