@@ -1,9 +1,24 @@
 //! The UR controller link (UR5e, e-Series; CB-series at 125 Hz):
 //!
 //! * [`rtde`]: the RTDE protocol-version-2 codec (packages, types, recipes);
-//! * [`modes`]: robot mode, safety mode, runtime state.
+//! * [`client`]: [`RtdeClient`], the handshake, the receive thread with its lock-free
+//!   latest state ([`seqlock`]), the watchdog and the fault stop;
+//! * [`state`] and [`command`]: the cell's output and input recipes (state, and the
+//!   registers of the motion script);
+//! * [`modes`]: robot mode, safety mode, runtime state; [`fault`]: [`UrFault`];
+//! * [`dashboard`]: [`DashboardClient`] on port 29999.
 
+pub mod client;
+pub mod command;
+pub mod dashboard;
+pub mod fault;
 pub mod modes;
 pub mod rtde;
+pub mod seqlock;
+pub mod state;
 
+pub use client::{ReceiveStats, RtdeClient, RtdeConfig, RtdeError};
+pub use dashboard::{DashboardClient, DashboardError};
+pub use fault::UrFault;
 pub use modes::{RobotMode, RuntimeState, SafetyMode};
+pub use state::{Sample, UrState};
