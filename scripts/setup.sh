@@ -119,7 +119,7 @@ if [ "${HPSG_SETUP_PYTHON:-1}" = 1 ]; then
   if [ ! -f "$stamp" ]; then
     log "installing Python test peers"
     "$DEPS/venv/bin/python" -m pip install --quiet \
-      "iceoryx2==$ICEORYX2_PY_VERSION" "onnxruntime==$ORT_VERSION" "numpy<3" "pymodbus==3.8.6" "pyserial==3.5"
+      "iceoryx2==$ICEORYX2_PY_VERSION" "onnxruntime==$ORT_VERSION" "numpy<3" "pymodbus==3.8.6" "pyserial==3.5" "ur_rtde==1.6.5"
     touch "$stamp"
   fi
 fi

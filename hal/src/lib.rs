@@ -12,7 +12,8 @@
 //!   process ([`link`]);
 //! * the real Robotiq 2F-85 driver over Modbus RTU, and a fake 2F-85 on a pseudo-terminal
 //!   ([`robotiq`]);
-//! * the UR controller link: RTDE client and dashboard client ([`ur`]).
+//! * the UR controller link: RTDE client, dashboard client, and a fake UR controller that
+//!   speaks both protocols byte for byte ([`ur`]).
 //!
 //! What it must not do: depend on calibration, models, the simulator or the controller.
 //! Everything else in the workspace depends on this crate, never the other way round.

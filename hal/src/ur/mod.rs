@@ -6,11 +6,14 @@
 //! * [`state`] and [`command`]: the cell's output and input recipes (state, and the
 //!   registers of the motion script);
 //! * [`modes`]: robot mode, safety mode, runtime state; [`fault`]: [`UrFault`];
-//! * [`dashboard`]: [`DashboardClient`] on port 29999.
+//! * [`dashboard`]: [`DashboardClient`] on port 29999;
+//! * [`fake`]: [`FakeUr`], a fake controller on loopback speaking RTDE and the dashboard
+//!   protocol byte for byte, with fault injection.
 
 pub mod client;
 pub mod command;
 pub mod dashboard;
+pub mod fake;
 pub mod fault;
 pub mod modes;
 pub mod rtde;
@@ -19,6 +22,7 @@ pub mod state;
 
 pub use client::{ReceiveStats, RtdeClient, RtdeConfig, RtdeError};
 pub use dashboard::{DashboardClient, DashboardError};
+pub use fake::{FakeUr, FakeUrConfig};
 pub use fault::UrFault;
 pub use modes::{RobotMode, RuntimeState, SafetyMode};
 pub use state::{Sample, UrState};
