@@ -8,6 +8,7 @@ use hpsg_hal::kinematics::UrParams;
 use hpsg_hal::ur::command::{Command, CommandKind, INPUT_NAMES, ScriptStatus};
 use hpsg_hal::ur::rtde::package::ControllerVersion;
 use hpsg_hal::ur::rtde::recipe::RecipeError;
+use hpsg_hal::ur::script;
 use hpsg_hal::ur::state::OUTPUT_NAMES;
 use hpsg_hal::ur::{
     DashboardClient, DashboardError, FakeUr, FakeUrConfig, RobotMode, RtdeClient, RtdeConfig, RtdeError, RuntimeState,
@@ -65,7 +66,7 @@ fn handshake_then_state_streams_at_500_hz_on_an_e_series_controller() {
     assert_eq!(first.state.base_from_tcp, expected_pose(&q), "actual_TCP_pose is the fake's FK, bit for bit");
     assert_eq!(first.state.robot_mode, RobotMode::Running);
     assert_eq!(first.state.safety_mode, SafetyMode::Normal);
-    assert_eq!(first.state.runtime_state, RuntimeState::Playing);
+    assert_eq!(first.state.runtime_state, RuntimeState::Stopped, "no program uploaded yet");
 
     std::thread::sleep(Duration::from_millis(600));
     let later = client.latest().expect("state");
@@ -145,17 +146,41 @@ fn a_non_rtde_server_is_a_clear_protocol_error() {
 }
 
 #[test]
-fn commands_reach_the_motion_script_and_are_confirmed_by_the_controller_state() {
+fn the_uploaded_motion_script_acknowledges_commands_confirmed_by_the_controller_state() {
     let fake = fake(FakeUrConfig::default());
     let client = RtdeClient::connect(&config(&fake)).expect("handshake");
     let start = client.wait_sample(None, Duration::from_secs(2)).expect("state").state.actual_q_rad;
     let mut target = start;
     target[0] += 0.2;
     target[5] -= 0.1;
-    let cmd = Command { sequence: 1, kind: CommandKind::MoveJ, target, speed: 2.0, acceleration: 4.0 };
+
+    // Negative control: without a running program nothing acknowledges a command.
+    let early = Command { sequence: 1, kind: CommandKind::MoveJ, target, speed: 2.0, acceleration: 4.0 };
+    client.send_command(&early).expect("sent");
+    std::thread::sleep(Duration::from_millis(100));
+    let s = client.latest().expect("state").state;
+    assert_eq!((s.ack_sequence, s.runtime_state, s.actual_q_rad), (0, RuntimeState::Stopped, start));
+
+    // A malformed program is refused and changes nothing.
+    let host = "127.0.0.1";
+    let port = fake.script_addr().port();
+    let mut raw = std::net::TcpStream::connect(fake.script_addr()).expect("script port");
+    raw.write_all(b"movej([0,0,0,0,0,0])\n").expect("send");
+    drop(raw);
+    wait_until("the refusal", Duration::from_secs(3), || fake.programs().len() == 1);
+    assert!(fake.programs()[0].as_ref().is_err_and(|e| e.contains("def")), "{:?}", fake.programs());
+
+    let program = script::motion_program();
+    script::upload(host, port, &program, Duration::from_secs(1)).expect("upload");
+    wait_until("the program runs", Duration::from_secs(3), || {
+        client.latest().is_some_and(|s| s.state.runtime_state == RuntimeState::Playing)
+    });
+    assert_eq!(fake.programs().get(1), Some(&Ok(program.text().to_owned())), "received byte for byte");
+
+    let cmd = Command { sequence: 2, kind: CommandKind::MoveJ, target, speed: 2.0, acceleration: 4.0 };
     client.send_command(&cmd).expect("sent");
     wait_until("the script acknowledges", Duration::from_secs(2), || {
-        client.latest().is_some_and(|s| s.state.ack_sequence == 1)
+        client.latest().is_some_and(|s| s.state.ack_sequence == 2)
     });
     wait_until("the motion ends", Duration::from_secs(3), || {
         client.latest().is_some_and(|s| ScriptStatus::from_code(s.state.script_status) == ScriptStatus::Done)
@@ -164,6 +189,20 @@ fn commands_reach_the_motion_script_and_are_confirmed_by_the_controller_state() 
     assert_eq!(s.actual_q_rad, target);
     assert_eq!(s.base_from_tcp, expected_pose(&target));
     assert_eq!(fake.commands().last(), Some(&cmd));
+    // A stop during a motion: acknowledged, the arm holds short of the target.
+    let back = Command { sequence: 3, kind: CommandKind::MoveL, target: start, speed: 0.2, acceleration: 1.0 };
+    client.send_command(&back).expect("sent");
+    wait_until("moving", Duration::from_secs(2), || client.latest().is_some_and(|s| s.state.ack_sequence == 3));
+    std::thread::sleep(Duration::from_millis(100));
+    client.send_command(&Command::stop_j(4, 4.0)).expect("stop");
+    wait_until("the stop is acknowledged", Duration::from_secs(2), || {
+        client.latest().is_some_and(|s| s.state.ack_sequence == 4)
+    });
+    let held = client.latest().expect("state").state.actual_q_rad;
+    std::thread::sleep(Duration::from_millis(100));
+    let s = client.latest().expect("state").state;
+    assert_eq!(s.actual_q_rad, held, "holds after stopj");
+    assert!(s.actual_q_rad != start && s.actual_q_rad != target, "stopped on the way: {:?}", s.actual_q_rad);
 }
 
 #[test]
@@ -413,7 +452,7 @@ fn ur_rtde_receive_interface_and_dashboard_client_against_the_fake() {
     close(as_vec(&s["actual_TCP_pose"]), expected_pose(&q).to_array(), "actual_TCP_pose");
     assert_eq!(s["robot_mode"], RobotMode::PowerOff.rtde_value(), "the fake started powered off");
     assert_eq!(s["safety_mode"], 1);
-    assert_eq!(s["runtime_state"], 2);
+    assert_eq!(s["runtime_state"], RuntimeState::Stopped.rtde_value(), "no program uploaded");
     assert_eq!(s["protective_stopped"], false);
     assert_eq!(s["connected"], true);
     assert_eq!(s["output_int_register_12"], 0);

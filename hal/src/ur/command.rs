@@ -6,7 +6,7 @@
 //! |---|---|
 //! | `input_int_register_0` | command sequence (a new value means a new command) |
 //! | `input_int_register_1` | [`CommandKind`] |
-//! | `input_double_register_0..=5` | target: joints (rad) for `movej`, `base_from_tcp` pose (m, rad) for `movel` |
+//! | `input_double_register_0..=5` | target joints (rad), for `movej(q)` and `movel(q)` alike (the arm's motions take joint targets) |
 //! | `input_double_register_6` | speed (rad/s or m/s) |
 //! | `input_double_register_7` | acceleration (rad/s² or m/s²) |
 //! | `output_int_register_0` | the last sequence the script accepted |
@@ -14,6 +14,21 @@
 
 use super::rtde::recipe::{DataError, Recipe};
 use super::rtde::types::{Value, VariableType};
+
+/// `input_int_register_N`: the command sequence.
+pub const SEQUENCE_REGISTER: usize = 0;
+/// `input_int_register_N`: the [`CommandKind`].
+pub const KIND_REGISTER: usize = 1;
+/// `input_double_register_N..N+6`: the target.
+pub const TARGET_REGISTER: usize = 0;
+/// `input_double_register_N`: speed.
+pub const SPEED_REGISTER: usize = 6;
+/// `input_double_register_N`: acceleration.
+pub const ACCELERATION_REGISTER: usize = 7;
+/// `output_int_register_N`: the acknowledged sequence.
+pub const ACK_REGISTER: usize = 0;
+/// `output_int_register_N`: the [`ScriptStatus`].
+pub const STATUS_REGISTER: usize = 1;
 
 /// The input recipe, in request order.
 pub const INPUT_NAMES: [&str; 10] = [
@@ -50,7 +65,7 @@ pub enum CommandKind {
     Idle,
     /// 1: `movej(target joints, a, v)`.
     MoveJ,
-    /// 2: `movel(p[target pose], a, v)`.
+    /// 2: `movel(target joints, a, v)`: a straight TCP line to the pose of those joints.
     MoveL,
     /// 3: `stopj(a)`.
     StopJ,
@@ -125,7 +140,7 @@ impl ScriptStatus {
 pub struct Command {
     pub sequence: i32,
     pub kind: CommandKind,
-    /// Joints (rad) or `base_from_tcp` pose (m, rad), by kind.
+    /// Target joints (rad); unused by stops.
     pub target: [f64; 6],
     pub speed: f64,
     pub acceleration: f64,
@@ -195,6 +210,14 @@ mod tests {
         assert_eq!(&payload[64..72], &[0x40, 0, 0, 0, 0, 0, 0, 0]);
         assert_eq!(Command::decode(&recipe, &payload[..n]), Ok(Some(c)));
         payload[7] = 99;
+        // The register numbers the script uses are the recipe's.
+        assert_eq!(INPUT_NAMES[SEQUENCE_REGISTER], "input_int_register_0");
+        assert_eq!(INPUT_NAMES[KIND_REGISTER], "input_int_register_1");
+        assert_eq!(INPUT_NAMES[2 + TARGET_REGISTER], format!("input_double_register_{TARGET_REGISTER}"));
+        assert_eq!(INPUT_NAMES[2 + SPEED_REGISTER], format!("input_double_register_{SPEED_REGISTER}"));
+        assert_eq!(INPUT_NAMES[2 + ACCELERATION_REGISTER], format!("input_double_register_{ACCELERATION_REGISTER}"));
+        assert_eq!(crate::ur::state::OUTPUT_NAMES[8], format!("output_int_register_{ACK_REGISTER}"));
+        assert_eq!(crate::ur::state::OUTPUT_NAMES[9], format!("output_int_register_{STATUS_REGISTER}"));
         assert_eq!(Command::decode(&recipe, &payload[..n]), Ok(None));
         assert_eq!(ScriptStatus::from_code(ScriptStatus::Refused.code()), ScriptStatus::Refused);
     }

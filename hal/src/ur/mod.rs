@@ -7,6 +7,7 @@
 //!   registers of the motion script);
 //! * [`modes`]: robot mode, safety mode, runtime state; [`fault`]: [`UrFault`];
 //! * [`dashboard`]: [`DashboardClient`] on port 29999;
+//! * [`script`]: the URScript motion program and its upload on port 30002;
 //! * [`fake`]: [`FakeUr`], a fake controller on loopback speaking RTDE and the dashboard
 //!   protocol byte for byte, with fault injection.
 
@@ -17,6 +18,7 @@ pub mod fake;
 pub mod fault;
 pub mod modes;
 pub mod rtde;
+pub mod script;
 pub mod seqlock;
 pub mod state;
 

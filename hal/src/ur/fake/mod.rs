@@ -1,6 +1,6 @@
 //! [`FakeUr`]: a fake UR controller on loopback for tests (and for running the cell without
-//! an arm): an RTDE server ([`rtde`]) and a dashboard server ([`dashboard`]) over one
-//! simulated arm ([`sim`]).
+//! an arm): an RTDE server ([`rtde`]), a dashboard server ([`dashboard`]) and a script port
+//! ([`script`]) over one simulated arm ([`sim`]).
 //!
 //! Both listen on the configured addresses (ephemeral loopback ports by default; the
 //! ur_rtde peer test binds the fixed RTDE port 30004 because ur_rtde's receive interface
@@ -13,6 +13,7 @@
 
 pub mod dashboard;
 pub mod rtde;
+pub mod script;
 pub mod sim;
 
 use crate::kinematics::Joints;
@@ -34,6 +35,10 @@ use std::time::{Duration, Instant};
 pub struct FakeUrConfig {
     pub rtde_addr: SocketAddr,
     pub dashboard_addr: SocketAddr,
+    pub script_addr: SocketAddr,
+    /// A program runs from the start (otherwise commands wait for an upload on the script
+    /// port).
+    pub program_running: bool,
     /// The URControl version it reports (5.x: e-Series, 500 Hz).
     pub version: ControllerVersion,
     pub initial_q: Joints,
@@ -56,6 +61,8 @@ impl Default for FakeUrConfig {
         Self {
             rtde_addr: loopback,
             dashboard_addr: loopback,
+            script_addr: loopback,
+            program_running: false,
             version: ControllerVersion { major: 5, minor: 11, bugfix: 1, build: 108318 },
             initial_q: [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0],
             robot_mode: RobotMode::Running,
@@ -94,6 +101,7 @@ struct Inner {
     sessions: Mutex<Vec<SessionLog>>,
     commands: Mutex<Vec<Command>>,
     dashboard_log: Mutex<Vec<String>>,
+    programs: Mutex<Vec<Result<String, String>>>,
 }
 
 /// The running fake controller; stops (and closes every connection) on drop.
@@ -101,10 +109,18 @@ pub struct FakeUr {
     inner: Arc<Inner>,
     rtde_addr: SocketAddr,
     dashboard_addr: SocketAddr,
+    script_addr: SocketAddr,
     threads: Vec<JoinHandle<()>>,
 }
 
-fn accept_loop(listener: TcpListener, inner: Arc<Inner>, rtde: bool) {
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Port {
+    Rtde,
+    Dashboard,
+    Script,
+}
+
+fn accept_loop(listener: TcpListener, inner: Arc<Inner>, port: Port) {
     let mut workers: Vec<JoinHandle<()>> = Vec::new();
     while !inner.stopping.load(Ordering::Acquire) {
         match listener.accept() {
@@ -116,15 +132,17 @@ fn accept_loop(listener: TcpListener, inner: Arc<Inner>, rtde: bool) {
                     lock(&inner.connections).push(clone);
                 }
                 let inner2 = inner.clone();
-                if rtde {
-                    let session = {
-                        let mut sessions = lock(&inner.sessions);
-                        sessions.push(SessionLog::default());
-                        sessions.len() - 1
-                    };
-                    workers.push(std::thread::spawn(move || rtde::serve(stream, inner2, session)));
-                } else {
-                    workers.push(std::thread::spawn(move || dashboard::serve(stream, inner2)));
+                match port {
+                    Port::Rtde => {
+                        let session = {
+                            let mut sessions = lock(&inner.sessions);
+                            sessions.push(SessionLog::default());
+                            sessions.len() - 1
+                        };
+                        workers.push(std::thread::spawn(move || rtde::serve(stream, inner2, session)));
+                    }
+                    Port::Dashboard => workers.push(std::thread::spawn(move || dashboard::serve(stream, inner2))),
+                    Port::Script => workers.push(std::thread::spawn(move || script::serve(stream, inner2))),
                 }
             }
             Err(e) if e.kind() == io::ErrorKind::WouldBlock => std::thread::sleep(Duration::from_millis(2)),
@@ -140,15 +158,17 @@ fn accept_loop(listener: TcpListener, inner: Arc<Inner>, rtde: bool) {
 }
 
 impl FakeUr {
-    /// Binds both servers and starts them.
+    /// Binds the three servers and starts them.
     pub fn spawn(config: FakeUrConfig) -> io::Result<Self> {
         let rtde = TcpListener::bind(config.rtde_addr)?;
         let dash = TcpListener::bind(config.dashboard_addr)?;
-        rtde.set_nonblocking(true)?;
-        dash.set_nonblocking(true)?;
-        let (rtde_addr, dashboard_addr) = (rtde.local_addr()?, dash.local_addr()?);
+        let script = TcpListener::bind(config.script_addr)?;
+        for l in [&rtde, &dash, &script] {
+            l.set_nonblocking(true)?;
+        }
+        let (rtde_addr, dashboard_addr, script_addr) = (rtde.local_addr()?, dash.local_addr()?, script.local_addr()?);
         let inner = Arc::new(Inner {
-            sim: Mutex::new(Sim::new(config.initial_q, config.robot_mode)),
+            sim: Mutex::new(Sim::new(config.initial_q, config.robot_mode, config.program_running)),
             config,
             stopping: AtomicBool::new(false),
             stalled: AtomicBool::new(false),
@@ -156,18 +176,16 @@ impl FakeUr {
             sessions: Mutex::new(Vec::new()),
             commands: Mutex::new(Vec::new()),
             dashboard_log: Mutex::new(Vec::new()),
+            programs: Mutex::new(Vec::new()),
         });
-        let threads = vec![
-            {
+        let threads = [(rtde, Port::Rtde), (dash, Port::Dashboard), (script, Port::Script)]
+            .into_iter()
+            .map(|(listener, port)| {
                 let inner = inner.clone();
-                std::thread::spawn(move || accept_loop(rtde, inner, true))
-            },
-            {
-                let inner = inner.clone();
-                std::thread::spawn(move || accept_loop(dash, inner, false))
-            },
-        ];
-        Ok(Self { inner, rtde_addr, dashboard_addr, threads })
+                std::thread::spawn(move || accept_loop(listener, inner, port))
+            })
+            .collect();
+        Ok(Self { inner, rtde_addr, dashboard_addr, script_addr, threads })
     }
 
     /// The RTDE server's address.
@@ -177,6 +195,15 @@ impl FakeUr {
     /// The dashboard server's address.
     pub fn dashboard_addr(&self) -> SocketAddr {
         self.dashboard_addr
+    }
+    /// The script port's address.
+    pub fn script_addr(&self) -> SocketAddr {
+        self.script_addr
+    }
+
+    /// Every program received on the script port: its text, or why it was refused.
+    pub fn programs(&self) -> Vec<Result<String, String>> {
+        lock(&self.inner.programs).clone()
     }
 
     /// The state the fake would send now.

@@ -4,9 +4,10 @@
 //! `output_int_register_0` with its status in `output_int_register_1`.
 //!
 //! `actual_TCP_pose` is the forward kinematics of `actual_q` with the official UR5e
-//! parameters (no TCP offset: the TCP is the flange). `movel` targets are solved with the
-//! inverse kinematics nearest to the current joints and then moved in joint space (the fake
-//! does not interpolate in Cartesian space).
+//! parameters (no TCP offset: the TCP is the flange). `movel(q)` is moved in joint space
+//! like `movej` (the fake does not interpolate the TCP line; it arrives at the same joints).
+//! Commands are executed only while a program runs ([`Sim::program_running`], set by an
+//! upload on the script port), as on a controller.
 
 use crate::geometry::UrPose;
 use crate::kinematics::{Joints, UrParams};
@@ -28,6 +29,8 @@ pub struct Sim {
     pub ack_sequence: i32,
     pub script_status: ScriptStatus,
     pub protective_stop_at: Option<Instant>,
+    /// A program (the motion script) runs: `runtime_state` PLAYING, commands executed.
+    pub program_running: bool,
     pub started: Instant,
     last_update: Instant,
     params: UrParams,
@@ -35,7 +38,7 @@ pub struct Sim {
 
 impl Sim {
     /// At rest at `q`.
-    pub fn new(q: Joints, robot_mode: RobotMode) -> Self {
+    pub fn new(q: Joints, robot_mode: RobotMode, program_running: bool) -> Self {
         let now = Instant::now();
         Self {
             q,
@@ -44,10 +47,11 @@ impl Sim {
             speed_rad_s: 1.0,
             robot_mode,
             safety_mode: SafetyMode::Normal,
-            runtime_state: RuntimeState::Playing,
+            runtime_state: if program_running { RuntimeState::Playing } else { RuntimeState::Stopped },
             ack_sequence: 0,
             script_status: ScriptStatus::Idle,
             protective_stop_at: None,
+            program_running,
             started: now,
             last_update: now,
             params: UrParams::official(),
@@ -89,7 +93,7 @@ impl Sim {
 
     /// The motion script's handling of an input data package.
     pub fn command(&mut self, c: &Command) {
-        if c.sequence == self.ack_sequence {
+        if !self.program_running || c.sequence == self.ack_sequence {
             return;
         }
         self.ack_sequence = c.sequence;
@@ -99,24 +103,10 @@ impl Sim {
         }
         match c.kind {
             CommandKind::Idle => {}
-            CommandKind::MoveJ => {
+            CommandKind::MoveJ | CommandKind::MoveL => {
                 self.target_q = c.target;
                 self.speed_rad_s = c.speed.max(1e-6);
                 self.script_status = ScriptStatus::Busy;
-            }
-            CommandKind::MoveL => {
-                let target = UrPose::from_array(c.target)
-                    .to_isometry()
-                    .ok()
-                    .and_then(|iso| self.params.ik_nearest(&iso, &self.q).ok());
-                match target {
-                    Some(q) => {
-                        self.target_q = q;
-                        self.speed_rad_s = c.speed.max(1e-6);
-                        self.script_status = ScriptStatus::Busy;
-                    }
-                    None => self.script_status = ScriptStatus::Refused,
-                }
             }
             CommandKind::StopJ | CommandKind::StopL => {
                 self.target_q = self.q;
@@ -124,6 +114,14 @@ impl Sim {
                 self.script_status = ScriptStatus::Done;
             }
         }
+    }
+
+    /// A program was uploaded: it runs from now on.
+    pub fn start_program(&mut self) {
+        self.program_running = true;
+        self.runtime_state = RuntimeState::Playing;
+        self.ack_sequence = 0;
+        self.script_status = ScriptStatus::Idle;
     }
 
     /// A protective stop: motion halts, safety mode `PROTECTIVE_STOP`.
@@ -179,8 +177,11 @@ mod tests {
     #[test]
     fn joints_move_to_the_target_at_the_commanded_speed_and_stop_on_a_protective_stop() {
         let t0 = Instant::now();
-        let mut sim = Sim::new([0.0; 6], RobotMode::Running);
+        let mut sim = Sim::new([0.0; 6], RobotMode::Running, false);
         sim.last_update = t0;
+        sim.command(&Command::stop_j(1, 1.0));
+        assert_eq!((sim.ack_sequence, sim.runtime_state), (0, RuntimeState::Stopped), "no program, no commands");
+        sim.start_program();
         let target = [0.5, -0.25, 0.0, 0.0, 0.0, 0.1];
         sim.command(&Command { sequence: 1, kind: CommandKind::MoveJ, target, speed: 1.0, acceleration: 1.0 });
         assert_eq!((sim.ack_sequence, sim.script_status), (1, ScriptStatus::Busy));
