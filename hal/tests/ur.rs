@@ -48,7 +48,7 @@ fn handshake_then_state_streams_at_500_hz_on_an_e_series_controller() {
     let client = RtdeClient::connect(&config(&fake)).expect("handshake");
     assert_eq!(client.controller_version(), ControllerVersion { major: 5, minor: 11, bugfix: 1, build: 108318 });
     assert_eq!(client.frequency_hz(), 500.0);
-    assert_eq!(client.output_recipe().payload_len(), 220);
+    assert_eq!(client.output_recipe().payload_len(), 268);
     assert!(client.input_recipe().is_some());
 
     let log = fake.wait_session(0, Duration::from_secs(2), |s| s.started).expect("session started");
@@ -155,7 +155,8 @@ fn the_uploaded_motion_script_acknowledges_commands_confirmed_by_the_controller_
     target[5] -= 0.1;
 
     // Negative control: without a running program nothing acknowledges a command.
-    let early = Command { sequence: 1, kind: CommandKind::MoveJ, target, speed: 2.0, acceleration: 4.0 };
+    let early =
+        Command { sequence: 1, kind: CommandKind::MoveJ, target, speed: 2.0, acceleration: 4.0, force_limit_n: 0.0 };
     client.send_command(&early).expect("sent");
     std::thread::sleep(Duration::from_millis(100));
     let s = client.latest().expect("state").state;
@@ -170,14 +171,15 @@ fn the_uploaded_motion_script_acknowledges_commands_confirmed_by_the_controller_
     wait_until("the refusal", Duration::from_secs(3), || fake.programs().len() == 1);
     assert!(fake.programs()[0].as_ref().is_err_and(|e| e.contains("def")), "{:?}", fake.programs());
 
-    let program = script::motion_program();
+    let program = script::motion_program(&UrPose::default());
     script::upload(host, port, &program, Duration::from_secs(1)).expect("upload");
     wait_until("the program runs", Duration::from_secs(3), || {
         client.latest().is_some_and(|s| s.state.runtime_state == RuntimeState::Playing)
     });
     assert_eq!(fake.programs().get(1), Some(&Ok(program.text().to_owned())), "received byte for byte");
 
-    let cmd = Command { sequence: 2, kind: CommandKind::MoveJ, target, speed: 2.0, acceleration: 4.0 };
+    let cmd =
+        Command { sequence: 2, kind: CommandKind::MoveJ, target, speed: 2.0, acceleration: 4.0, force_limit_n: 0.0 };
     client.send_command(&cmd).expect("sent");
     wait_until("the script acknowledges", Duration::from_secs(2), || {
         client.latest().is_some_and(|s| s.state.ack_sequence == 2)
@@ -190,7 +192,14 @@ fn the_uploaded_motion_script_acknowledges_commands_confirmed_by_the_controller_
     assert_eq!(s.base_from_tcp, expected_pose(&target));
     assert_eq!(fake.commands().last(), Some(&cmd));
     // A stop during a motion: acknowledged, the arm holds short of the target.
-    let back = Command { sequence: 3, kind: CommandKind::MoveL, target: start, speed: 0.2, acceleration: 1.0 };
+    let back = Command {
+        sequence: 3,
+        kind: CommandKind::MoveL,
+        target: start,
+        speed: 0.2,
+        acceleration: 1.0,
+        force_limit_n: 0.0,
+    };
     client.send_command(&back).expect("sent");
     wait_until("moving", Duration::from_secs(2), || client.latest().is_some_and(|s| s.state.ack_sequence == 3));
     std::thread::sleep(Duration::from_millis(100));

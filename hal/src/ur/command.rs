@@ -9,6 +9,7 @@
 //! | `input_double_register_0..=5` | target joints (rad), for `movej(q)` and `movel(q)` alike (the arm's motions take joint targets) |
 //! | `input_double_register_6` | speed (rad/s or m/s) |
 //! | `input_double_register_7` | acceleration (rad/s² or m/s²) |
+//! | `input_double_register_8` | contact guard: stop when the TCP force exceeds this (N); 0 = none |
 //! | `output_int_register_0` | the last sequence the script accepted |
 //! | `output_int_register_1` | [`ScriptStatus`] of that command |
 
@@ -25,13 +26,15 @@ pub const TARGET_REGISTER: usize = 0;
 pub const SPEED_REGISTER: usize = 6;
 /// `input_double_register_N`: acceleration.
 pub const ACCELERATION_REGISTER: usize = 7;
+/// `input_double_register_N`: the contact guard's force limit (N; 0 = no guard).
+pub const FORCE_LIMIT_REGISTER: usize = 8;
 /// `output_int_register_N`: the acknowledged sequence.
 pub const ACK_REGISTER: usize = 0;
 /// `output_int_register_N`: the [`ScriptStatus`].
 pub const STATUS_REGISTER: usize = 1;
 
 /// The input recipe, in request order.
-pub const INPUT_NAMES: [&str; 10] = [
+pub const INPUT_NAMES: [&str; 11] = [
     "input_int_register_0",
     "input_int_register_1",
     "input_double_register_0",
@@ -42,12 +45,14 @@ pub const INPUT_NAMES: [&str; 10] = [
     "input_double_register_5",
     "input_double_register_6",
     "input_double_register_7",
+    "input_double_register_8",
 ];
 
 /// The types a UR controller gives [`INPUT_NAMES`].
-pub const INPUT_TYPES: [VariableType; 10] = [
+pub const INPUT_TYPES: [VariableType; 11] = [
     VariableType::Int32,
     VariableType::Int32,
+    VariableType::Double,
     VariableType::Double,
     VariableType::Double,
     VariableType::Double,
@@ -108,6 +113,8 @@ pub enum ScriptStatus {
     Done,
     /// 3: refused (unknown kind, unreachable target).
     Refused,
+    /// 4: the contact guard stopped the motion.
+    ContactStop,
     /// Any other value.
     Unknown(i32),
 }
@@ -120,6 +127,7 @@ impl ScriptStatus {
             1 => Self::Busy,
             2 => Self::Done,
             3 => Self::Refused,
+            4 => Self::ContactStop,
             other => Self::Unknown(other),
         }
     }
@@ -130,6 +138,7 @@ impl ScriptStatus {
             Self::Busy => 1,
             Self::Done => 2,
             Self::Refused => 3,
+            Self::ContactStop => 4,
             Self::Unknown(c) => c,
         }
     }
@@ -144,16 +153,25 @@ pub struct Command {
     pub target: [f64; 6],
     pub speed: f64,
     pub acceleration: f64,
+    /// Contact guard: stop when the TCP force exceeds this (N); 0 = no guard.
+    pub force_limit_n: f64,
 }
 
 impl Command {
     /// A stop (`stopj`) with this deceleration (rad/s²).
     pub fn stop_j(sequence: i32, deceleration_rad_s2: f64) -> Self {
-        Self { sequence, kind: CommandKind::StopJ, target: [0.0; 6], speed: 0.0, acceleration: deceleration_rad_s2 }
+        Self {
+            sequence,
+            kind: CommandKind::StopJ,
+            target: [0.0; 6],
+            speed: 0.0,
+            acceleration: deceleration_rad_s2,
+            force_limit_n: 0.0,
+        }
     }
 
     /// The values of [`INPUT_NAMES`] in order.
-    pub fn values(&self) -> [Value; 10] {
+    pub fn values(&self) -> [Value; 11] {
         let t = self.target;
         [
             Value::Int32(self.sequence),
@@ -166,6 +184,7 @@ impl Command {
             Value::Double(t[5]),
             Value::Double(self.speed),
             Value::Double(self.acceleration),
+            Value::Double(self.force_limit_n),
         ]
     }
 
@@ -183,6 +202,7 @@ impl Command {
             target,
             speed: v(8)?.as_f64()?,
             acceleration: v(9)?.as_f64()?,
+            force_limit_n: v(10)?.as_f64()?,
         }))
     }
 }
@@ -200,10 +220,11 @@ mod tests {
             target: [0.0, -1.57, 1.57, -1.57, -1.57, 0.0],
             speed: 1.0,
             acceleration: 2.0,
+            force_limit_n: 25.0,
         };
         let mut payload = [0u8; 128];
         let n = recipe.pack(&c.values(), &mut payload).expect("packs");
-        assert_eq!(n, 4 + 4 + 8 * 8);
+        assert_eq!(n, 4 + 4 + 9 * 8);
         assert_eq!(&payload[..8], &[0, 0, 0, 7, 0, 0, 0, 1]);
         // speed at 4 + 4 + 6 * 8 = 56, acceleration at 64.
         assert_eq!(&payload[56..64], &1.0f64.to_be_bytes());
@@ -216,8 +237,9 @@ mod tests {
         assert_eq!(INPUT_NAMES[2 + TARGET_REGISTER], format!("input_double_register_{TARGET_REGISTER}"));
         assert_eq!(INPUT_NAMES[2 + SPEED_REGISTER], format!("input_double_register_{SPEED_REGISTER}"));
         assert_eq!(INPUT_NAMES[2 + ACCELERATION_REGISTER], format!("input_double_register_{ACCELERATION_REGISTER}"));
-        assert_eq!(crate::ur::state::OUTPUT_NAMES[8], format!("output_int_register_{ACK_REGISTER}"));
-        assert_eq!(crate::ur::state::OUTPUT_NAMES[9], format!("output_int_register_{STATUS_REGISTER}"));
+        assert_eq!(INPUT_NAMES[2 + FORCE_LIMIT_REGISTER], format!("input_double_register_{FORCE_LIMIT_REGISTER}"));
+        assert_eq!(crate::ur::state::OUTPUT_NAMES[9], format!("output_int_register_{ACK_REGISTER}"));
+        assert_eq!(crate::ur::state::OUTPUT_NAMES[10], format!("output_int_register_{STATUS_REGISTER}"));
         assert_eq!(Command::decode(&recipe, &payload[..n]), Ok(None));
         assert_eq!(ScriptStatus::from_code(ScriptStatus::Refused.code()), ScriptStatus::Refused);
     }

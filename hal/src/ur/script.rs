@@ -15,9 +15,10 @@
 //! the URScript interpreter of a real controller (the first real-cell run must confirm it).
 
 use super::command::{
-    ACCELERATION_REGISTER, ACK_REGISTER, CommandKind, KIND_REGISTER, SEQUENCE_REGISTER, SPEED_REGISTER,
-    STATUS_REGISTER, ScriptStatus, TARGET_REGISTER,
+    ACCELERATION_REGISTER, ACK_REGISTER, CommandKind, FORCE_LIMIT_REGISTER, KIND_REGISTER, SEQUENCE_REGISTER,
+    SPEED_REGISTER, STATUS_REGISTER, ScriptStatus, TARGET_REGISTER,
 };
+use crate::geometry::UrPose;
 use std::io::Write;
 use std::net::{Shutdown, SocketAddr, TcpStream, ToSocketAddrs};
 use std::time::Duration;
@@ -77,8 +78,12 @@ impl Program {
     }
 }
 
-/// The motion script.
-pub fn motion_program() -> Program {
+/// The motion script, with the active TCP set to `flange_from_tcp` (so `actual_TCP_pose` and
+/// `movel` refer to the gripper's TCP).
+pub fn motion_program(flange_from_tcp: &UrPose) -> Program {
+    let tcp = flange_from_tcp.to_array().map(|v| format!("{v:.6}")).join(", ");
+    let force = FORCE_LIMIT_REGISTER;
+    let contact = ScriptStatus::ContactStop.code();
     let seq = SEQUENCE_REGISTER;
     let kind_reg = KIND_REGISTER;
     let (speed, accel) = (SPEED_REGISTER, ACCELERATION_REGISTER);
@@ -92,10 +97,12 @@ pub fn motion_program() -> Program {
     let text = format!(
         "def hpsg_motion():
   textmsg(\"hpsg_motion: RTDE register contract 1\")
+  set_tcp(p[{tcp}])
   global cmd_kind = 0
   global cmd_target = [0, 0, 0, 0, 0, 0]
   global cmd_speed = 0.1
   global cmd_accel = 0.1
+  global cmd_force = 0.0
   global moving = False
   global motion_thrd = 0
   thread motion():
@@ -126,6 +133,7 @@ pub fn motion_program() -> Program {
         cmd_target = [{target}]
         cmd_speed = read_input_float_register({speed})
         cmd_accel = read_input_float_register({accel})
+        cmd_force = read_input_float_register({force})
         write_output_integer_register({status}, {busy})
         moving = True
         motion_thrd = run motion()
@@ -139,6 +147,12 @@ pub fn motion_program() -> Program {
         write_output_integer_register({status}, {refused})
       end
       write_output_integer_register({ack}, seq)
+    end
+    if moving and cmd_force > 0 and force() > cmd_force:
+      kill motion_thrd
+      moving = False
+      stopl(cmd_accel)
+      write_output_integer_register({status}, {contact})
     end
     sync()
   end
@@ -184,16 +198,18 @@ mod tests {
 
     #[test]
     fn the_motion_program_uses_the_recipe_registers() {
-        let p = motion_program();
+        let p = motion_program(&UrPose::from_array([0.0, 0.0, 0.15, 0.0, 0.0, 0.0]));
         assert_eq!(Program::new(p.text()), Ok(p.clone()));
         assert_eq!(p.name(), "hpsg_motion");
         let t = p.text();
         assert!(t.starts_with("def hpsg_motion():\n") && t.ends_with("\nend\n"), "{t}");
         assert!(t.contains("read_input_integer_register(0)") && t.contains("read_input_integer_register(1)"));
-        for i in 0..8 {
+        assert!(t.contains("set_tcp(p[0.000000, 0.000000, 0.150000, 0.000000, 0.000000, 0.000000])"), "{t}");
+        assert!(t.contains("force() > cmd_force") && t.contains("write_output_integer_register(1, 4)"));
+        for i in 0..9 {
             assert!(t.contains(&format!("read_input_float_register({i})")), "register {i}");
         }
-        assert!(!t.contains("read_input_float_register(8)"));
+        assert!(!t.contains("read_input_float_register(9)"));
         assert!(t.contains("write_output_integer_register(0, seq)"));
         assert!(t.contains("write_output_integer_register(1, 1)") && t.contains("write_output_integer_register(1, 2)"));
         assert!(t.contains("stopj(read_input_float_register(7))") && t.contains("kill motion_thrd"));

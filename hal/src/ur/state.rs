@@ -12,11 +12,12 @@ use crate::kinematics::Joints;
 /// The output recipe, in request order. `output_int_register_0` is the motion script's
 /// acknowledged command sequence, `output_int_register_1` its status (see
 /// [`crate::ur::command`]).
-pub const OUTPUT_NAMES: [&str; 10] = [
+pub const OUTPUT_NAMES: [&str; 11] = [
     "timestamp",
     "actual_q",
     "actual_qd",
     "actual_TCP_pose",
+    "actual_TCP_force",
     "target_q",
     "robot_mode",
     "safety_mode",
@@ -26,8 +27,9 @@ pub const OUTPUT_NAMES: [&str; 10] = [
 ];
 
 /// The types a UR controller gives [`OUTPUT_NAMES`] (RTDE guide).
-pub const OUTPUT_TYPES: [VariableType; 10] = [
+pub const OUTPUT_TYPES: [VariableType; 11] = [
     VariableType::Double,
+    VariableType::Vector6d,
     VariableType::Vector6d,
     VariableType::Vector6d,
     VariableType::Vector6d,
@@ -50,6 +52,9 @@ pub struct UrState {
     pub actual_qd_rad_s: Joints,
     /// `actual_TCP_pose`: the active TCP in the base frame (m, rotation vector in rad).
     pub base_from_tcp: UrPose,
+    /// `actual_TCP_force`: the external wrench at the TCP (N, N·m) as the controller
+    /// estimates it.
+    pub tcp_force: [f64; 6],
     /// `target_q`
     pub target_q_rad: Joints,
     /// `robot_mode`
@@ -71,6 +76,7 @@ impl Default for UrState {
             actual_q_rad: [0.0; 6],
             actual_qd_rad_s: [0.0; 6],
             base_from_tcp: UrPose::default(),
+            tcp_force: [0.0; 6],
             target_q_rad: [0.0; 6],
             robot_mode: RobotMode::Unknown(i32::MIN),
             safety_mode: SafetyMode::Unknown(i32::MIN),
@@ -91,22 +97,24 @@ impl UrState {
             actual_q_rad: v(1)?.as_vector6d()?,
             actual_qd_rad_s: v(2)?.as_vector6d()?,
             base_from_tcp: UrPose::from_array(v(3)?.as_vector6d()?),
-            target_q_rad: v(4)?.as_vector6d()?,
-            robot_mode: RobotMode::from_rtde(v(5)?.as_i32()?),
-            safety_mode: SafetyMode::from_rtde(v(6)?.as_i32()?),
-            runtime_state: RuntimeState::from_rtde(v(7)?.as_u32()?),
-            ack_sequence: v(8)?.as_i32()?,
-            script_status: v(9)?.as_i32()?,
+            tcp_force: v(4)?.as_vector6d()?,
+            target_q_rad: v(5)?.as_vector6d()?,
+            robot_mode: RobotMode::from_rtde(v(6)?.as_i32()?),
+            safety_mode: SafetyMode::from_rtde(v(7)?.as_i32()?),
+            runtime_state: RuntimeState::from_rtde(v(8)?.as_u32()?),
+            ack_sequence: v(9)?.as_i32()?,
+            script_status: v(10)?.as_i32()?,
         })
     }
 
     /// The values of [`OUTPUT_NAMES`] in order (the fake controller packs them).
-    pub fn values(&self) -> [Value; 10] {
+    pub fn values(&self) -> [Value; 11] {
         [
             Value::Double(self.timestamp_s),
             Value::Vector6d(self.actual_q_rad),
             Value::Vector6d(self.actual_qd_rad_s),
             Value::Vector6d(self.base_from_tcp.to_array()),
+            Value::Vector6d(self.tcp_force),
             Value::Vector6d(self.target_q_rad),
             Value::Int32(self.robot_mode.rtde_value()),
             Value::Int32(self.safety_mode.rtde_value()),
@@ -127,7 +135,7 @@ pub struct Sample {
 }
 
 /// Words of a [`Sample`] in the seqlock.
-pub const SAMPLE_WORDS: usize = 33;
+pub const SAMPLE_WORDS: usize = 39;
 
 impl Sample {
     /// Packs into seqlock words.
@@ -140,21 +148,22 @@ impl Sample {
             w[7 + i] = s.actual_qd_rad_s[i].to_bits();
             w[13 + i] = s.base_from_tcp.to_array()[i].to_bits();
             w[19 + i] = s.target_q_rad[i].to_bits();
+            w[25 + i] = s.tcp_force[i].to_bits();
         }
-        w[25] = u64::from(s.robot_mode.rtde_value() as u32);
-        w[26] = u64::from(s.safety_mode.rtde_value() as u32);
-        w[27] = u64::from(s.runtime_state.rtde_value());
-        w[28] = u64::from(s.ack_sequence as u32);
-        w[29] = u64::from(s.script_status as u32);
-        w[30] = self.received_at_ns;
-        w[31] = self.index;
-        w[32] = 1; // written
+        w[31] = u64::from(s.robot_mode.rtde_value() as u32);
+        w[32] = u64::from(s.safety_mode.rtde_value() as u32);
+        w[33] = u64::from(s.runtime_state.rtde_value());
+        w[34] = u64::from(s.ack_sequence as u32);
+        w[35] = u64::from(s.script_status as u32);
+        w[36] = self.received_at_ns;
+        w[37] = self.index;
+        w[38] = 1; // written
         w
     }
 
     /// Unpacks seqlock words; `None` when nothing has been written yet.
     pub fn from_words(w: &[u64; SAMPLE_WORDS]) -> Option<Self> {
-        if w[32] == 0 {
+        if w[38] == 0 {
             return None;
         }
         let f = |i: usize| f64::from_bits(w[i]);
@@ -165,15 +174,16 @@ impl Sample {
                 actual_q_rad: six(1),
                 actual_qd_rad_s: six(7),
                 base_from_tcp: UrPose::from_array(six(13)),
+                tcp_force: six(25),
                 target_q_rad: six(19),
-                robot_mode: RobotMode::from_rtde(w[25] as u32 as i32),
-                safety_mode: SafetyMode::from_rtde(w[26] as u32 as i32),
-                runtime_state: RuntimeState::from_rtde(w[27] as u32),
-                ack_sequence: w[28] as u32 as i32,
-                script_status: w[29] as u32 as i32,
+                robot_mode: RobotMode::from_rtde(w[31] as u32 as i32),
+                safety_mode: SafetyMode::from_rtde(w[32] as u32 as i32),
+                runtime_state: RuntimeState::from_rtde(w[33] as u32),
+                ack_sequence: w[34] as u32 as i32,
+                script_status: w[35] as u32 as i32,
             },
-            received_at_ns: w[30],
-            index: w[31],
+            received_at_ns: w[36],
+            index: w[37],
         })
     }
 }
@@ -188,6 +198,7 @@ mod tests {
             actual_q_rad: [0.1, -1.2, 1.3, -1.6, -1.57, 0.0],
             actual_qd_rad_s: [0.0, 0.01, -0.02, 0.0, 0.0, 0.5],
             base_from_tcp: UrPose::from_array([0.3, -0.1, 0.4, 3.0, 0.0, 0.0]),
+            tcp_force: [1.0, -2.0, 30.0, 0.1, 0.2, -0.3],
             target_q_rad: [0.1, -1.2, 1.3, -1.6, -1.57, 0.01],
             robot_mode: RobotMode::Running,
             safety_mode: SafetyMode::ProtectiveStop,
@@ -200,12 +211,12 @@ mod tests {
     #[test]
     fn a_state_round_trips_through_a_data_package_payload() {
         let recipe = Recipe::from_types(1, &OUTPUT_TYPES).expect("recipe");
-        assert_eq!(recipe.payload_len(), 8 + 4 * 48 + 5 * 4);
-        let mut payload = [0u8; 256];
+        assert_eq!(recipe.payload_len(), 8 + 5 * 48 + 5 * 4);
+        let mut payload = [0u8; 512];
         let n = recipe.pack(&state().values(), &mut payload).expect("packs");
         assert_eq!(UrState::decode(&recipe, &payload[..n]), Ok(state()));
-        // robot_mode is at 8 + 4*48 = 200: RUNNING = 7, big-endian.
-        assert_eq!(&payload[200..204], &[0, 0, 0, 7]);
+        // robot_mode is at 8 + 5*48 = 248: RUNNING = 7, big-endian.
+        assert_eq!(&payload[248..252], &[0, 0, 0, 7]);
     }
 
     #[test]

@@ -219,6 +219,11 @@ impl FakeUr {
         lock(&self.inner.sim).protective_stop(Instant::now());
     }
 
+    /// Sets the external force on the TCP (N): a contact for the motion script's guard.
+    pub fn set_external_force(&self, force_n: f64) {
+        lock(&self.inner.sim).external_force_n = force_n;
+    }
+
     /// Sets the simulated robot mode.
     pub fn set_robot_mode(&self, mode: RobotMode) {
         lock(&self.inner.sim).robot_mode = mode;

@@ -34,6 +34,7 @@ pub enum OutputVar {
     ActualQ,
     ActualQd,
     ActualTcpPose,
+    ActualTcpForce,
     TargetQ,
     TargetQd,
     RobotMode,
@@ -59,6 +60,7 @@ impl OutputVar {
             "actual_q" => Self::ActualQ,
             "actual_qd" => Self::ActualQd,
             "actual_TCP_pose" => Self::ActualTcpPose,
+            "actual_TCP_force" => Self::ActualTcpForce,
             "target_q" => Self::TargetQ,
             "target_qd" => Self::TargetQd,
             "robot_mode" => Self::RobotMode,
@@ -81,9 +83,12 @@ impl OutputVar {
     pub fn ty(self) -> VariableType {
         match self {
             Self::Timestamp | Self::SpeedScaling | Self::OutputDouble(_) => VariableType::Double,
-            Self::ActualQ | Self::ActualQd | Self::ActualTcpPose | Self::TargetQ | Self::TargetQd => {
-                VariableType::Vector6d
-            }
+            Self::ActualQ
+            | Self::ActualQd
+            | Self::ActualTcpPose
+            | Self::ActualTcpForce
+            | Self::TargetQ
+            | Self::TargetQd => VariableType::Vector6d,
             Self::RobotMode | Self::SafetyMode | Self::OutputInt(_) => VariableType::Int32,
             Self::RuntimeState | Self::SafetyStatusBits | Self::RobotStatusBits => VariableType::Uint32,
         }
@@ -96,6 +101,7 @@ impl OutputVar {
             Self::ActualQ => Value::Vector6d(s.actual_q_rad),
             Self::ActualQd => Value::Vector6d(s.actual_qd_rad_s),
             Self::ActualTcpPose => Value::Vector6d(s.base_from_tcp.to_array()),
+            Self::ActualTcpForce => Value::Vector6d(s.tcp_force),
             Self::TargetQ => Value::Vector6d(s.target_q_rad),
             Self::TargetQd => Value::Vector6d([0.0; 6]),
             Self::RobotMode => Value::Int32(s.robot_mode.rtde_value()),

@@ -4,7 +4,8 @@
 //! `output_int_register_0` with its status in `output_int_register_1`.
 //!
 //! `actual_TCP_pose` is the forward kinematics of `actual_q` with the official UR5e
-//! parameters (no TCP offset: the TCP is the flange). `movel(q)` is moved in joint space
+//! parameters (no TCP offset: the TCP is the flange; the fake does not apply the program's
+//! `set_tcp`). `movel(q)` is moved in joint space
 //! like `movej` (the fake does not interpolate the TCP line; it arrives at the same joints).
 //! Commands are executed only while a program runs ([`Sim::program_running`], set by an
 //! upload on the script port), as on a controller.
@@ -29,6 +30,10 @@ pub struct Sim {
     pub ack_sequence: i32,
     pub script_status: ScriptStatus,
     pub protective_stop_at: Option<Instant>,
+    /// The external force on the TCP (N, along the tool's z), injected by tests.
+    pub external_force_n: f64,
+    /// The contact guard of the running command (N; 0 = none).
+    pub force_limit_n: f64,
     /// A program (the motion script) runs: `runtime_state` PLAYING, commands executed.
     pub program_running: bool,
     pub started: Instant,
@@ -51,6 +56,8 @@ impl Sim {
             ack_sequence: 0,
             script_status: ScriptStatus::Idle,
             protective_stop_at: None,
+            external_force_n: 0.0,
+            force_limit_n: 0.0,
             program_running,
             started: now,
             last_update: now,
@@ -68,6 +75,16 @@ impl Sim {
         self.last_update = now;
         if !self.can_move() {
             self.qd = [0.0; 6];
+            return;
+        }
+        if self.script_status == ScriptStatus::Busy
+            && self.force_limit_n > 0.0
+            && self.external_force_n > self.force_limit_n
+        {
+            // The script's contact guard: kill the motion, stopl.
+            self.target_q = self.q;
+            self.qd = [0.0; 6];
+            self.script_status = ScriptStatus::ContactStop;
             return;
         }
         let delta: [f64; 6] = std::array::from_fn(|i| self.target_q[i] - self.q[i]);
@@ -106,6 +123,7 @@ impl Sim {
             CommandKind::MoveJ | CommandKind::MoveL => {
                 self.target_q = c.target;
                 self.speed_rad_s = c.speed.max(1e-6);
+                self.force_limit_n = c.force_limit_n;
                 self.script_status = ScriptStatus::Busy;
             }
             CommandKind::StopJ | CommandKind::StopL => {
@@ -160,6 +178,7 @@ impl Sim {
             actual_q_rad: self.q,
             actual_qd_rad_s: self.qd,
             base_from_tcp: UrPose::from_isometry(&self.params.fk(&self.q)),
+            tcp_force: [0.0, 0.0, self.external_force_n, 0.0, 0.0, 0.0],
             target_q_rad: self.target_q,
             robot_mode: self.robot_mode,
             safety_mode: self.safety_mode,
@@ -183,7 +202,14 @@ mod tests {
         assert_eq!((sim.ack_sequence, sim.runtime_state), (0, RuntimeState::Stopped), "no program, no commands");
         sim.start_program();
         let target = [0.5, -0.25, 0.0, 0.0, 0.0, 0.1];
-        sim.command(&Command { sequence: 1, kind: CommandKind::MoveJ, target, speed: 1.0, acceleration: 1.0 });
+        sim.command(&Command {
+            sequence: 1,
+            kind: CommandKind::MoveJ,
+            target,
+            speed: 1.0,
+            acceleration: 1.0,
+            force_limit_n: 0.0,
+        });
         assert_eq!((sim.ack_sequence, sim.script_status), (1, ScriptStatus::Busy));
         sim.update(t0 + Duration::from_millis(250));
         assert!((sim.q[0] - 0.25).abs() < 1e-9 && (sim.q[1] + 0.125).abs() < 1e-9, "{:?}", sim.q);
@@ -197,9 +223,42 @@ mod tests {
         // The stop froze the target: nothing moves until a new command.
         sim.update(t0 + Duration::from_millis(1500));
         assert_eq!(sim.script_status, ScriptStatus::Done);
-        sim.command(&Command { sequence: 2, kind: CommandKind::MoveJ, target, speed: 10.0, acceleration: 1.0 });
+        sim.command(&Command {
+            sequence: 2,
+            kind: CommandKind::MoveJ,
+            target,
+            speed: 10.0,
+            acceleration: 1.0,
+            force_limit_n: 0.0,
+        });
         sim.update(t0 + Duration::from_millis(1600));
         sim.update(t0 + Duration::from_millis(1601));
         assert_eq!((sim.q, sim.script_status), (target, ScriptStatus::Done));
+        // A guarded move stops when the force exceeds its limit; an unguarded one does not.
+        sim.command(&Command {
+            sequence: 3,
+            kind: CommandKind::MoveJ,
+            target: [0.0; 6],
+            speed: 1.0,
+            acceleration: 1.0,
+            force_limit_n: 20.0,
+        });
+        sim.update(t0 + Duration::from_millis(1700));
+        sim.external_force_n = 25.0;
+        sim.update(t0 + Duration::from_millis(1800));
+        let held = sim.q;
+        sim.update(t0 + Duration::from_millis(1900));
+        assert_eq!((sim.q, sim.script_status), (held, ScriptStatus::ContactStop));
+        sim.command(&Command {
+            sequence: 4,
+            kind: CommandKind::MoveJ,
+            target: [0.0; 6],
+            speed: 10.0,
+            acceleration: 1.0,
+            force_limit_n: 0.0,
+        });
+        sim.update(t0 + Duration::from_millis(2000));
+        sim.update(t0 + Duration::from_millis(2001));
+        assert_eq!((sim.q, sim.script_status), ([0.0; 6], ScriptStatus::Done));
     }
 }
