@@ -650,13 +650,15 @@ impl ReceiveLoop {
             Package::Data { recipe_id, payload } => {
                 let payload = self.recipe.check(recipe_id, payload).map_err(|e| e.to_string())?;
                 let state = UrState::decode(&self.recipe, payload).map_err(|e| e.to_string())?;
+                // Latch (and stop) before the state is visible: whoever sees a stopping
+                // safety mode also sees the fault, and no command can slip in between.
+                if state.safety_mode.stops_motion() && !self.shared.faulted.load(Ordering::Acquire) {
+                    self.shared.raise(UrFault::Safety { mode: state.safety_mode });
+                }
                 self.shared.latest.write(&Sample { state, received_at_ns, index: *index }.to_words());
                 self.shared.stats.record(last_ns.map(|t| received_at_ns.saturating_sub(t)));
                 *last_ns = Some(received_at_ns);
                 *index += 1;
-                if state.safety_mode.stops_motion() && !self.shared.faulted.load(Ordering::Acquire) {
-                    self.shared.raise(UrFault::Safety { mode: state.safety_mode });
-                }
                 Ok(true)
             }
             Package::TextMessage { message, source, level } => {

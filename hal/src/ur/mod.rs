@@ -8,9 +8,11 @@
 //! * [`modes`]: robot mode, safety mode, runtime state; [`fault`]: [`UrFault`];
 //! * [`dashboard`]: [`DashboardClient`] on port 29999;
 //! * [`script`]: the URScript motion program and its upload on port 30002;
+//! * [`arm`]: [`UrArm`], the [`crate::arm::Arm`] of the real UR5e over all of the above;
 //! * [`fake`]: [`FakeUr`], a fake controller on loopback speaking RTDE and the dashboard
 //!   protocol byte for byte, with fault injection.
 
+pub mod arm;
 pub mod client;
 pub mod command;
 pub mod dashboard;
@@ -22,6 +24,7 @@ pub mod script;
 pub mod seqlock;
 pub mod state;
 
+pub use arm::{UrArm, UrArmConfig};
 pub use client::{ReceiveStats, RtdeClient, RtdeConfig, RtdeError};
 pub use dashboard::{DashboardClient, DashboardError};
 pub use fake::{FakeUr, FakeUrConfig};
