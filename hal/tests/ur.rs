@@ -225,6 +225,8 @@ fn the_watchdog_fires_on_stalled_packages_and_stops() {
     assert_eq!(periods, 3);
     assert!((limit_s - 0.006).abs() < 1e-9, "3 periods at 500 Hz: {limit_s}");
     assert!(silent_s >= limit_s, "{silent_s} < {limit_s}");
+    // ppoll fires within ~0.1 ms of the limit on an idle machine; allow for a loaded one.
+    assert!(silent_s < 0.03, "fired {silent_s} s after the last package");
     // The fault sent one stop through the input registers, and no command goes after it.
     wait_until("the stop reaches the script", Duration::from_secs(2), || {
         fake.commands().last().is_some_and(|c| c.kind == CommandKind::StopJ)

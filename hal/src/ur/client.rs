@@ -572,6 +572,26 @@ impl Drop for RtdeClient {
     }
 }
 
+/// Waits until `stream` is readable (or closed) or `timeout` passes. `ppoll` takes a
+/// nanosecond timeout on high-resolution timers; a socket read timeout (`SO_RCVTIMEO`) is
+/// rounded to the kernel's jiffies and fired the 6 ms watchdog 2–4 ms late.
+fn wait_readable(stream: &TcpStream, timeout: Duration) -> io::Result<bool> {
+    use std::os::fd::AsRawFd;
+    let mut fd = libc::pollfd { fd: stream.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+    let ts = libc::timespec {
+        tv_sec: libc::time_t::try_from(timeout.as_secs()).unwrap_or(libc::time_t::MAX),
+        tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
+    };
+    // SAFETY: `fd` and `ts` are valid for the call; one pollfd is passed with count 1; a null
+    // signal mask leaves the mask unchanged. The fd is owned by `stream`, open for the call.
+    let n = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+    if n < 0 {
+        let e = io::Error::last_os_error();
+        return if e.kind() == io::ErrorKind::Interrupted { Ok(false) } else { Err(e) };
+    }
+    Ok(n > 0)
+}
+
 struct ReceiveLoop {
     stream: TcpStream,
     shared: Arc<Shared>,
@@ -617,8 +637,10 @@ impl ReceiveLoop {
                     periods: self.periods,
                 });
             }
-            if let Err(e) = self.stream.set_read_timeout(Some(deadline - now)) {
-                return self.shared.raise(UrFault::ConnectionLost { reason: e.to_string() });
+            match wait_readable(&self.stream, deadline - now) {
+                Ok(true) => {}
+                Ok(false) => continue, // the loop checks the deadline
+                Err(e) => return self.shared.raise(UrFault::ConnectionLost { reason: e.to_string() }),
             }
             match self.stream.read(framer.spare()) {
                 Ok(0) => {
