@@ -388,27 +388,70 @@ impl Drop for Kill {
 /// The peer tests bind the fixed port 30004: one at a time.
 static PORT_30004: Mutex<()> = Mutex::new(());
 
+/// The fake on 127.0.0.1:30004, or `None` (test skipped, reason printed) when it is taken.
+fn fake_on_30004(cfg: FakeUrConfig) -> Option<FakeUr> {
+    match FakeUr::spawn(FakeUrConfig { rtde_addr: "127.0.0.1:30004".parse().expect("addr"), ..cfg }) {
+        Ok(f) => Some(f),
+        Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => {
+            eprintln!("SKIPPED: 127.0.0.1:30004 is taken ({e}); ur_rtde's RTDEReceiveInterface only connects to 30004");
+            None
+        }
+        Err(e) => panic!("fake UR: {e}"),
+    }
+}
+
+/// ur_rtde's default receive recipe (no variable list): every variable it asks for, with
+/// the versions' extras, decoded by ur_rtde's own type table from the fake's packages.
+#[test]
+fn ur_rtde_default_recipe_decodes_the_fakes_packages_on_e_series_and_cb3() {
+    let _serial = PORT_30004.lock().unwrap_or_else(|p| p.into_inner());
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python/ur_rtde_peer.py");
+    for (version, hz) in [
+        (ControllerVersion { major: 5, minor: 11, bugfix: 1, build: 108318 }, 500.0),
+        (ControllerVersion { major: 3, minor: 15, bugfix: 7, build: 0 }, 125.0),
+    ] {
+        let Some(fake) = fake_on_30004(FakeUrConfig { version, ..FakeUrConfig::default() }) else { return };
+        fake.set_external_force(12.5);
+        let out = Process::new(peer_python()).arg(&script).arg("default").arg("127.0.0.1").output().expect("python");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "ur_rtde failed ({version}):\n{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
+        let log = &fake.sessions()[0];
+        assert_eq!(log.output_frequency_hz, Some(hz), "{version}");
+        let names = &log.output_names;
+        assert!(names.len() > 40, "{names:?}");
+        assert_eq!(names.iter().any(|n| n == "ft_raw_wrench"), version.major == 5, "ft_raw_wrench only from 5.9");
+        assert!(names.iter().any(|n| n == "payload_inertia") && names.iter().any(|n| n == "output_double_register_19"));
+        // Values after ~50 variables of mixed sizes come out right only if every size matched.
+        let q: Vec<f64> = serde_json::from_value(v["actual_q"].clone()).expect("q");
+        let want = FakeUrConfig::default().initial_q;
+        assert!(q.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12), "{q:?}");
+        assert_eq!(v["actual_TCP_force"], serde_json::json!([0.0, 0.0, 12.5, 0.0, 0.0, 0.0]));
+        assert_eq!(v["joint_mode"], serde_json::json!([0, 0, 0, 0, 0, 0]));
+        assert_eq!((v["robot_mode"].clone(), v["safety_mode"].clone()), (serde_json::json!(7), serde_json::json!(1)));
+        assert_eq!(v["speed_scaling"], 1.0);
+        assert_eq!(
+            (v["output_int_register_12"].clone(), v["output_double_register_19"].clone()),
+            (serde_json::json!(0), serde_json::json!(0.0))
+        );
+        drop(fake);
+    }
+}
+
 #[test]
 fn ur_rtde_receive_interface_and_dashboard_client_against_the_fake() {
     let _serial = PORT_30004.lock().unwrap_or_else(|p| p.into_inner());
-    let cfg = FakeUrConfig {
-        rtde_addr: "127.0.0.1:30004".parse().expect("addr"),
-        unlock_delay: Duration::ZERO,
-        robot_mode: RobotMode::PowerOff,
-        ..FakeUrConfig::default()
-    };
-    let fake = match FakeUr::spawn(cfg.clone()) {
-        Ok(f) => f,
-        Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => {
-            eprintln!("SKIPPED: 127.0.0.1:30004 is taken ({e}); ur_rtde's RTDEReceiveInterface only connects to 30004");
-            return;
-        }
-        Err(e) => panic!("fake UR: {e}"),
-    };
+    let cfg = FakeUrConfig { unlock_delay: Duration::ZERO, robot_mode: RobotMode::PowerOff, ..FakeUrConfig::default() };
+    let Some(fake) = fake_on_30004(cfg.clone()) else { return };
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python/ur_rtde_peer.py");
     let mut child = Kill(
         Process::new(peer_python())
             .arg(script)
+            .arg("session")
             .arg("127.0.0.1")
             .arg(fake.dashboard_addr().port().to_string())
             .stdin(Stdio::piped())

@@ -1,12 +1,16 @@
 """Independent peer: ur_rtde 1.6.5 (SDU Robotics; pinned in scripts/setup.sh) as an RTDE and
 dashboard *client* of the fake UR controller (hpsg_hal::ur::FakeUr).
 
-Usage: ur_rtde_peer.py HOST DASHBOARD_PORT
+Usage: ur_rtde_peer.py session HOST DASHBOARD_PORT | ur_rtde_peer.py default HOST
 
 ur_rtde's RTDEReceiveInterface always connects to port 30004 (its constructor has no port
 argument), so the fake's RTDE server must listen there; DashboardClient takes a port.
 
-Phase 1 prints one JSON line: the state ur_rtde decoded from the fake's data packages,
+`default`: RTDEReceiveInterface(HOST) with no variable list, so ur_rtde requests its whole
+default recipe (which depends on the controller version it reads) and decodes every
+package with its own type table; prints one JSON line of a few getters.
+
+`session`: phase 1 prints one JSON line: the state ur_rtde decoded from the fake's data packages,
 its controller timestamps half a second apart, the error ur_rtde raises for a variable the
 controller answers NOT_FOUND, and the dashboard replies. It then waits for a line on stdin
 (the Rust test injects a protective stop meanwhile). Phase 2 prints a second JSON line:
@@ -52,8 +56,28 @@ def snapshot(r):
     return s
 
 
+def default_recipe(host):
+    r = rtde_receive.RTDEReceiveInterface(host)
+    out = {
+        "actual_q": list(r.getActualQ()),
+        "actual_TCP_pose": list(r.getActualTCPPose()),
+        "actual_TCP_force": list(r.getActualTCPForce()),
+        "joint_mode": list(r.getJointMode()),
+        "robot_mode": r.getRobotMode(),
+        "safety_mode": r.getSafetyMode(),
+        "runtime_state": r.getRuntimeState(),
+        "speed_scaling": r.getSpeedScaling(),
+        "output_int_register_12": r.getOutputIntRegister(12),
+        "output_double_register_19": r.getOutputDoubleRegister(19),
+    }
+    print(json.dumps(out), flush=True)
+    r.disconnect()
+
+
 def main():
-    host, dash_port = sys.argv[1], int(sys.argv[2])
+    if sys.argv[1] == "default":
+        return default_recipe(sys.argv[2])
+    host, dash_port = sys.argv[2], int(sys.argv[3])
     out = {}
 
     # A variable the controller does not know: ur_rtde raises naming it.

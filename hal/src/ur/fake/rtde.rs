@@ -2,7 +2,8 @@
 //! byte for byte with [`crate::ur::rtde::package`].
 //!
 //! * `V` accepts version 2 only; `v` answers the configured URControl version;
-//! * `O` answers the type of every known output variable ([`OutputVar`]) or `NOT_FOUND`
+//! * `O` answers the type of every known output variable ([`OutputVar`]: the simulated ones
+//!   and, as zeros, the rest of ur_rtde's default receive recipe) or `NOT_FOUND`
 //!   (recipe id 0 when any is missing), accepts a trailing comma in the name list as
 //!   ur_rtde sends it, and streams at the requested frequency (capped at the controller's
 //!   maximum, 500 Hz for major ≥ 5, else 125 Hz);
@@ -45,7 +46,42 @@ pub enum OutputVar {
     SpeedScaling,
     OutputInt(u8),
     OutputDouble(u8),
+    /// A variable the fake knows but does not simulate: served as zeros of its type.
+    Unsimulated(VariableType),
 }
+
+/// Output variables of the RTDE guide the fake serves as zeros (types as the guide gives
+/// them; ur_rtde's default receive recipe asks for all of these).
+const UNSIMULATED: [(&str, VariableType); 28] = [
+    ("target_qdd", VariableType::Vector6d),
+    ("target_current", VariableType::Vector6d),
+    ("target_moment", VariableType::Vector6d),
+    ("actual_current", VariableType::Vector6d),
+    ("joint_control_output", VariableType::Vector6d),
+    ("actual_TCP_speed", VariableType::Vector6d),
+    ("target_TCP_pose", VariableType::Vector6d),
+    ("target_TCP_speed", VariableType::Vector6d),
+    ("actual_digital_input_bits", VariableType::Uint64),
+    ("joint_temperatures", VariableType::Vector6d),
+    ("actual_execution_time", VariableType::Double),
+    ("joint_mode", VariableType::Vector6Int32),
+    ("actual_tool_accelerometer", VariableType::Vector3d),
+    ("target_speed_fraction", VariableType::Double),
+    ("actual_momentum", VariableType::Double),
+    ("actual_main_voltage", VariableType::Double),
+    ("actual_robot_voltage", VariableType::Double),
+    ("actual_robot_current", VariableType::Double),
+    ("actual_joint_voltage", VariableType::Vector6d),
+    ("actual_digital_output_bits", VariableType::Uint64),
+    ("standard_analog_input0", VariableType::Double),
+    ("standard_analog_input1", VariableType::Double),
+    ("standard_analog_output0", VariableType::Double),
+    ("standard_analog_output1", VariableType::Double),
+    ("ft_raw_wrench", VariableType::Vector6d),
+    ("payload", VariableType::Double),
+    ("payload_cog", VariableType::Vector3d),
+    ("payload_inertia", VariableType::Vector6d),
+];
 
 fn register(name: &str, prefix: &str) -> Option<u8> {
     let n: u8 = name.strip_prefix(prefix)?.parse().ok()?;
@@ -70,7 +106,9 @@ impl OutputVar {
             "robot_status_bits" => Self::RobotStatusBits,
             "speed_scaling" => Self::SpeedScaling,
             other => {
-                if let Some(n) = register(other, "output_int_register_") {
+                if let Some((_, ty)) = UNSIMULATED.iter().find(|(n, _)| *n == other) {
+                    Self::Unsimulated(*ty)
+                } else if let Some(n) = register(other, "output_int_register_") {
                     Self::OutputInt(n)
                 } else {
                     Self::OutputDouble(register(other, "output_double_register_")?)
@@ -91,6 +129,7 @@ impl OutputVar {
             | Self::TargetQd => VariableType::Vector6d,
             Self::RobotMode | Self::SafetyMode | Self::OutputInt(_) => VariableType::Int32,
             Self::RuntimeState | Self::SafetyStatusBits | Self::RobotStatusBits => VariableType::Uint32,
+            Self::Unsimulated(ty) => ty,
         }
     }
 
@@ -118,6 +157,18 @@ impl OutputVar {
             Self::OutputInt(1) => Value::Int32(s.script_status),
             Self::OutputInt(_) => Value::Int32(0),
             Self::OutputDouble(_) => Value::Double(0.0),
+            Self::Unsimulated(ty) => match ty {
+                VariableType::Bool => Value::Bool(false),
+                VariableType::Uint8 => Value::Uint8(0),
+                VariableType::Uint32 => Value::Uint32(0),
+                VariableType::Uint64 => Value::Uint64(0),
+                VariableType::Int32 => Value::Int32(0),
+                VariableType::Double => Value::Double(0.0),
+                VariableType::Vector3d => Value::Vector3d([0.0; 3]),
+                VariableType::Vector6d => Value::Vector6d([0.0; 6]),
+                VariableType::Vector6Int32 => Value::Vector6Int32([0; 6]),
+                VariableType::Vector6Uint32 => Value::Vector6Uint32([0; 6]),
+            },
         }
     }
 }
@@ -377,6 +428,8 @@ mod tests {
         assert_eq!(OutputVar::from_name("output_int_register_47"), Some(OutputVar::OutputInt(47)));
         assert_eq!(OutputVar::from_name("output_int_register_48"), None);
         assert_eq!(OutputVar::from_name("actual_tcp_pose"), None, "names are case-sensitive");
+        assert_eq!(OutputVar::from_name("joint_mode").map(OutputVar::ty), Some(VariableType::Vector6Int32));
+        assert_eq!(OutputVar::from_name("payload_cog").map(OutputVar::ty), Some(VariableType::Vector3d));
         assert_eq!(input_type("input_double_register_5"), Some(VariableType::Double));
         assert_eq!(input_type("input_bit_register_64"), None);
     }
