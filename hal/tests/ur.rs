@@ -351,7 +351,7 @@ fn latency_and_jitter_over_10000_packages() {
     let p = |q: f64| latencies_us[((latencies_us.len() - 1) as f64 * q) as usize];
     let stats = client.stats();
     println!(
-        "receive->send latency us: p50 {:.1} p99 {:.1} max {:.1}; packages {} (skipped by the 100 us poll: {missed}); \
+        "receive->send latency us: p50 {:.1} p99 {:.1} max {:.1}; packages {} (missed by the loop: {missed}); \
          interval mean {:.1} us, jitter (sd) {:.1} us, min {:.1} us, max {:.1} us",
         p(0.5),
         p(0.99),

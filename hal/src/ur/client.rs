@@ -218,6 +218,9 @@ struct Shared {
     stopping: AtomicBool,
     /// The controller answered the pause sent on drop.
     paused: AtomicBool,
+    /// A thread in [`RtdeClient::wait_sample`], woken on each published package.
+    waiter: Mutex<Option<std::thread::Thread>>,
+    has_waiter: AtomicBool,
     sender: Mutex<Sender>,
     /// Deceleration of the stop sent on a fault (rad/s²).
     stop_deceleration_rad_s2: f64,
@@ -418,6 +421,8 @@ impl RtdeClient {
             fault: Mutex::new(None),
             stopping: AtomicBool::new(false),
             paused: AtomicBool::new(false),
+            waiter: Mutex::new(None),
+            has_waiter: AtomicBool::new(false),
             sender: Mutex::new(Sender {
                 stream: stream.try_clone().map_err(setup)?,
                 input: input.clone(),
@@ -445,9 +450,20 @@ impl RtdeClient {
         Sample::from_words(&self.shared.latest.read().0)
     }
 
-    /// Waits (polling every 100 µs) for a sample with an index after `after` (`None`: any).
+    /// Waits for a sample with an index after `after` (`None`: any). The waiting thread is
+    /// parked and woken by the receive thread when a package is published (one waiter at a
+    /// time is woken; others, and a missed wake-up, fall back to a 1 ms park timeout).
     pub fn wait_sample(&self, after: Option<u64>, timeout: Duration) -> Result<Sample, RtdeError> {
         let deadline = Instant::now() + timeout;
+        *lock(&self.shared.waiter) = Some(std::thread::current());
+        self.shared.has_waiter.store(true, Ordering::Release);
+        let result = self.wait_parked(after, deadline, timeout);
+        self.shared.has_waiter.store(false, Ordering::Release);
+        *lock(&self.shared.waiter) = None;
+        result
+    }
+
+    fn wait_parked(&self, after: Option<u64>, deadline: Instant, timeout: Duration) -> Result<Sample, RtdeError> {
         loop {
             if let Some(s) = self.latest()
                 && after.is_none_or(|a| s.index > a)
@@ -459,10 +475,11 @@ impl RtdeClient {
             {
                 return Err(RtdeError::Faulted(f));
             }
-            if Instant::now() >= deadline {
+            let now = Instant::now();
+            if now >= deadline {
                 return Err(RtdeError::NoState(timeout));
             }
-            std::thread::sleep(Duration::from_micros(100));
+            std::thread::park_timeout((deadline - now).min(Duration::from_millis(1)));
         }
     }
 
@@ -678,6 +695,11 @@ impl ReceiveLoop {
                     self.shared.raise(UrFault::Safety { mode: state.safety_mode });
                 }
                 self.shared.latest.write(&Sample { state, received_at_ns, index: *index }.to_words());
+                if self.shared.has_waiter.load(Ordering::Acquire)
+                    && let Some(t) = lock(&self.shared.waiter).as_ref()
+                {
+                    t.unpark();
+                }
                 self.shared.stats.record(last_ns.map(|t| received_at_ns.saturating_sub(t)));
                 *last_ns = Some(received_at_ns);
                 *index += 1;
