@@ -115,11 +115,14 @@ if [ "${HPSG_SETUP_PYTHON:-1}" = 1 ]; then
     log "creating Python venv for test peers"
     python3 -m venv "$DEPS/venv"
   fi
-  stamp="$DEPS/venv/.hpsg-peers-v1"
+  peers=("iceoryx2==$ICEORYX2_PY_VERSION" "onnxruntime==$ORT_VERSION" "numpy<3" "pymodbus==3.8.6" "pyserial==3.5" "ur_rtde==1.6.5")
+  # The stamp is named by the pin list, so a changed or added pin re-runs the install on
+  # machines whose .deps is cached.
+  stamp="$DEPS/venv/.hpsg-peers-$(printf '%s\n' "${peers[@]}" | sha256sum | cut -c1-12)"
   if [ ! -f "$stamp" ]; then
     log "installing Python test peers"
-    "$DEPS/venv/bin/python" -m pip install --quiet \
-      "iceoryx2==$ICEORYX2_PY_VERSION" "onnxruntime==$ORT_VERSION" "numpy<3" "pymodbus==3.8.6" "pyserial==3.5" "ur_rtde==1.6.5"
+    "$DEPS/venv/bin/python" -m pip install --quiet "${peers[@]}"
+    rm -f "$DEPS"/venv/.hpsg-peers-*
     touch "$stamp"
   fi
 fi
