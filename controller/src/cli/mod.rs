@@ -5,6 +5,7 @@ mod calib;
 mod camera;
 mod demo;
 mod frames;
+mod gripper;
 mod kin;
 mod model;
 mod sim;
@@ -37,6 +38,9 @@ pub enum Command {
     /// Controller side of the frame transport.
     #[command(subcommand)]
     Frames(frames::FramesCmd),
+    /// Robotiq 2F-85 bring-up on its serial port: activate, open, close, status (JSON).
+    #[command(subcommand)]
+    Gripper(gripper::GripperCmd),
     /// UR5e kinematics (FK / all IK solutions) as JSON.
     #[command(subcommand)]
     Kin(kin::KinCmd),
@@ -73,6 +77,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Camera(cmd) => camera::run(cmd),
         Command::Frames(cmd) => frames::run(cmd),
         Command::Demo(args) => demo::run(args),
+        Command::Gripper(cmd) => gripper::run(cmd),
         Command::Kin(cmd) => kin::run(cmd),
         Command::Calib(cmd) => calib::run(cmd),
         Command::Model(cmd) => model::run(cmd),
