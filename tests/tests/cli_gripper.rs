@@ -12,20 +12,18 @@ fn gripper(args: &[&str], port: &str) -> Output {
 }
 
 fn json(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "hpsg gripper failed ({}): {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!("stdout is not one JSON object ({e}): {}", String::from_utf8_lossy(&out.stdout))
-    })
+    assert!(out.status.success(), "hpsg gripper failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {}", String::from_utf8_lossy(&out.stdout)))
 }
 
 fn fake(comm_timeout: Duration) -> FakeRobotiq {
-    FakeRobotiq::spawn(FakeConfig { comm_timeout, activation_time: Duration::from_millis(100), ..FakeConfig::default() })
-        .expect("fake 2F-85 on a PTY")
+    FakeRobotiq::spawn(FakeConfig {
+        comm_timeout,
+        activation_time: Duration::from_millis(100),
+        ..FakeConfig::default()
+    })
+    .expect("fake 2F-85 on a PTY")
 }
 
 #[test]

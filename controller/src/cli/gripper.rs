@@ -1,5 +1,5 @@
 //! `hpsg gripper …`: bring-up of a Robotiq 2F-85 on its serial port (activate, open,
-//! close, status), one JSON object on stdout per command, exit code 1 with the driver's
+//! close, status), one JSON object on stdout per command, exit code 2 with the driver's
 //! message on any failure.
 //!
 //! Each command is one process: it opens the port, does its one thing and closes it. A
