@@ -9,6 +9,7 @@ mod gripper;
 mod kin;
 mod model;
 mod sim;
+mod ur;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -41,6 +42,9 @@ pub enum Command {
     /// Robotiq 2F-85 bring-up on its serial port: activate, open, close, status (JSON).
     #[command(subcommand)]
     Gripper(gripper::GripperCmd),
+    /// UR controller bring-up: one RTDE state, one dashboard command (JSON).
+    #[command(subcommand)]
+    Ur(ur::UrCmd),
     /// UR5e kinematics (FK / all IK solutions) as JSON.
     #[command(subcommand)]
     Kin(kin::KinCmd),
@@ -78,6 +82,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Frames(cmd) => frames::run(cmd),
         Command::Demo(args) => demo::run(args),
         Command::Gripper(cmd) => gripper::run(cmd),
+        Command::Ur(cmd) => ur::run(cmd),
         Command::Kin(cmd) => kin::run(cmd),
         Command::Calib(cmd) => calib::run(cmd),
         Command::Model(cmd) => model::run(cmd),
