@@ -2,7 +2,10 @@
 //!
 //! Paths inside the file (calibration, model) are relative to the file itself, so a cell
 //! directory can be copied as a whole. Unknown keys are errors (a typo must not silently
-//! fall back to a default on a real robot). See `cells/sim.toml` for an annotated example.
+//! fall back to a default on a real robot). See `cells/sim.toml` (the twin) and
+//! `cells/ur5e.toml` (a UR5e and a 2F-85, [`real`]) for annotated examples.
+
+pub mod real;
 
 use anyhow::{Context, bail, ensure};
 use hpsg_hal::devices::GraspPrimitiveConfig;
@@ -168,6 +171,9 @@ impl Default for EpisodeConfig {
 pub enum DeviceConfig {
     /// The MuJoCo twin, in its own process (`hpsg sim serve`).
     Sim(SimDeviceConfig),
+    /// A UR arm over RTDE and a Robotiq 2F-85 over Modbus RTU (`[device.arm]`,
+    /// `[device.gripper]`).
+    Real(real::RealDeviceConfig),
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -234,6 +240,11 @@ impl CellConfig {
                     ctx("device.camera_fps must be in (0, 120]")
                 );
             }
+            DeviceConfig::Real(real) => {
+                let m = &file.motion;
+                let profiles = [("transit", m.transit), ("fine", m.fine), ("lift", m.lift)];
+                real.arm.check(&profiles).map_err(|e| anyhow::anyhow!("{}", ctx(&e)))?;
+            }
         }
         let dir = path.parent().unwrap_or(Path::new("."));
         let resolve = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { dir.join(p) };
@@ -263,7 +274,7 @@ mod tests {
 
     /// The shipped example cell, pointed at stand-in files.
     fn good() -> String {
-        include_str!("../../cells/sim.toml")
+        include_str!("../../../cells/sim.toml")
             .replace("\"../calib/cells/sim.toml\"", "\"cal.toml\"")
             .replace("\"../models/shipped/hpsg-binary-blocks10.onnx\"", "\"m.onnx\"")
     }
