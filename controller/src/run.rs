@@ -5,11 +5,14 @@
 //!                                (wait…pose, budgets)      (state machine)     (primitive, envelope)
 //! ```
 //!
-//! The same code runs the real cell and the MuJoCo twin; only the device address differs
-//! (and the twin can also report ground truth, used for the paper's metrics).
+//! The same code runs the real cell and the MuJoCo twin: [`DeviceChoice`] (from the cell
+//! file's typed `[device]`) picks the arm and gripper once — the device link's, or
+//! [`UrArm`] and [`Robotiq2f85`] — and one generic loop drives them. Only the twin reports
+//! ground truth (the paper's metrics); a real cell's report says it has none.
 
 use crate::cell::{AttemptRecord, AttemptTruth, EpisodeRecord, PosePlanner, Supervisor, TruthSource};
 use crate::config::CellConfig;
+use crate::config::real::RealDeviceConfig;
 use crate::motion::{MotionDone, MotionJob, motion_thread};
 use crate::perception::{Perception, PerceptionFault, PerceptionRequest, PlannedGrasp};
 use crate::telemetry::{Stage, StageSummary};
@@ -17,9 +20,12 @@ use anyhow::{Context, bail};
 use crossbeam_channel::bounded;
 use hpsg_calib::config::Calibration;
 use hpsg_calib::guard::{CommandRecord, GuardedArm, MotionGuard};
-use hpsg_hal::devices::GraspCommand;
+use hpsg_hal::devices::{Arm, GraspCommand, GraspObserver, Gripper};
 use hpsg_hal::frame::FrameStats;
+use hpsg_hal::grasp::NoObserver;
 use hpsg_hal::link::{LinkOptions, RemoteDevices, RemoteTwin};
+use hpsg_hal::robotiq::Robotiq2f85;
+use hpsg_hal::ur::UrArm;
 use hpsg_models::Pipeline;
 use hpsg_models::contract::ModelKind;
 use hpsg_models::runtime::RuntimeConfig;
@@ -30,8 +36,8 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Clone)]
 pub struct RunOptions {
     pub cell: CellConfig,
-    /// Device link address (`hpsg sim serve` prints it).
-    pub device_addr: String,
+    /// Where the arm and gripper are.
+    pub devices: DeviceChoice,
     pub episodes: u32,
     /// Seed of episode 0; episode k uses `seed + k`.
     pub seed: u64,
@@ -45,6 +51,15 @@ pub struct RunOptions {
     pub progress: bool,
     /// Grasps from the twin's scripted ground-truth policy instead of the model.
     pub oracle: bool,
+}
+
+/// The arm and gripper a run drives.
+#[derive(Debug, Clone)]
+pub enum DeviceChoice {
+    /// Over the device link (the twin: `hpsg sim serve` prints its address).
+    Link { addr: String },
+    /// The cell file's UR arm and 2F-85.
+    Real(RealDeviceConfig),
 }
 
 /// Everything a run produced.
@@ -108,10 +123,54 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
         .with_context(|| format!("model {} refused", opts.cell.model_path.display()))?;
     tracing::info!(model = %opts.cell.model_path.display(), "model accepted");
 
-    let devices = RemoteDevices::connect(&opts.device_addr, LinkOptions::default())
-        .with_context(|| format!("connecting to the devices at {}", opts.device_addr))?;
-    tracing::info!(device = devices.device(), addr = %opts.device_addr, "device link up");
-    let (arm, gripper, twin) = devices.split();
+    // The devices, chosen once from the typed cell file; everything after runs the same
+    // loop on either.
+    match &opts.devices {
+        DeviceChoice::Link { addr } => {
+            let devices = RemoteDevices::connect(addr, LinkOptions::default())
+                .with_context(|| format!("connecting to the devices at {addr}"))?;
+            tracing::info!(device = devices.device(), %addr, "device link up");
+            let (arm, gripper, twin) = devices.split();
+            let observer = Box::new(twin.phase_observer());
+            let truth: Option<Box<dyn TruthSource>> =
+                if opts.truth { Some(Box::new(LinkTruth(twin.clone()))) } else { None };
+            drive(opts, started, calibration, pipeline, arm, gripper, observer, truth)
+        }
+        DeviceChoice::Real(real) => {
+            if opts.truth {
+                bail!("a real cell has no ground truth (only the twin has): drop --truth");
+            }
+            let arm_config = real.arm.arm_config();
+            let arm = UrArm::connect(arm_config.clone()).with_context(|| {
+                format!(
+                    "connecting to the UR controller at {} (RTDE port {})",
+                    arm_config.rtde.host, arm_config.rtde.port
+                )
+            })?;
+            tracing::info!(host = %arm_config.rtde.host, frequency_hz = arm.client().frequency_hz(), "UR arm up");
+            let gripper_config = real.gripper.gripper_config();
+            let gripper = Robotiq2f85::open(gripper_config.clone())
+                .with_context(|| format!("opening the 2F-85 on {}", gripper_config.port))?;
+            tracing::info!(port = %gripper_config.port, "2F-85 up");
+            drive(opts, started, calibration, pipeline, arm, gripper, Box::new(NoObserver), None)
+        }
+    }
+}
+
+/// The loop on connected devices: the motion and perception threads, the supervisor, the
+/// episodes. `truth` is `None` on a real cell.
+#[allow(clippy::too_many_arguments)]
+fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
+    opts: &RunOptions,
+    started: Instant,
+    calibration: Calibration,
+    pipeline: Pipeline,
+    arm: A,
+    gripper: G,
+    observer: Box<dyn GraspObserver + Send>,
+    truth: Option<Box<dyn TruthSource>>,
+) -> anyhow::Result<RunOutcome> {
+    let file = &opts.cell.file;
     let guarded = GuardedArm::new(arm, MotionGuard::for_calibration(&calibration));
     let primitive = file.motion;
     primitive.validate().context("invalid [motion] settings in the cell file")?;
@@ -121,7 +180,6 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
     // stale grasps.
     let (job_tx, job_rx) = bounded::<MotionJob>(1);
     let (done_tx, done_rx) = bounded::<MotionDone>(1);
-    let observer = Box::new(twin.phase_observer());
     let motion = std::thread::Builder::new()
         .name("motion".into())
         .spawn(move || motion_thread(guarded, gripper, observer, primitive, job_rx, done_tx))
@@ -197,7 +255,7 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
         perception_rx: plan_rx,
         motion_tx: job_tx,
         motion_rx: done_rx,
-        truth: if opts.truth { Some(Box::new(LinkTruth(twin.clone()))) } else { None },
+        truth,
         max_attempts: file.episode.max_attempts,
         stuck_after: file.episode.stuck_after,
         epsilon: file.policy.epsilon,
@@ -320,7 +378,6 @@ pub fn attempt_line(a: &AttemptRecord) -> String {
 pub fn require_sim(cell: &CellConfig) -> anyhow::Result<&crate::config::SimDeviceConfig> {
     match &cell.file.device {
         crate::config::DeviceConfig::Sim(s) => Ok(s),
-        #[allow(unreachable_patterns)]
-        _ => bail!("{}: device kind is not 'sim'", cell.path.display()),
+        crate::config::DeviceConfig::Real(_) => bail!("{}: device kind is not 'sim'", cell.path.display()),
     }
 }

@@ -4,7 +4,8 @@
 //! `hpsg` never links MuJoCo or EGL. `hpsg sim serve ARGS` runs `hpsg-twin ARGS`.
 
 use crate::config::CellConfig;
-use crate::run::{RunOptions, require_sim, run_cell};
+use crate::config::DeviceConfig;
+use crate::run::{DeviceChoice, RunOptions, require_sim, run_cell};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use std::io::{BufRead, BufReader};
@@ -100,14 +101,15 @@ pub struct RunArgs {
     /// Cell file.
     #[arg(long)]
     pub cell: PathBuf,
-    /// Device link address of the cell's devices (e.g. a running `hpsg sim serve`).
+    /// Device link address of a `kind = "sim"` cell's devices (a running `hpsg sim
+    /// serve`). A `kind = "real"` cell's devices are in its file: no `--device`.
     #[arg(long)]
-    pub device: String,
+    pub device: Option<String>,
     #[arg(long, default_value_t = 1)]
     pub episodes: u32,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Ask the devices for ground truth (only the twin has it).
+    /// Ask the devices for ground truth (only the twin has it; refused on a real cell).
     #[arg(long)]
     pub truth: bool,
     #[arg(long)]
@@ -265,7 +267,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     let addr = twin.addr.clone();
     let opts = RunOptions {
         cell,
-        device_addr: addr,
+        devices: DeviceChoice::Link { addr },
         episodes: args.episodes,
         seed: args.seed,
         out_dir: args.out.unwrap_or_else(|| default_out("sim")),
@@ -282,9 +284,19 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
 
 pub fn run_real(args: RunArgs) -> anyhow::Result<ExitCode> {
     let cell = CellConfig::load(&args.cell)?;
+    let devices = match (&cell.file.device, args.device) {
+        (DeviceConfig::Sim(_), Some(addr)) => DeviceChoice::Link { addr },
+        (DeviceConfig::Sim(_), None) => {
+            bail!("{}: a kind = \"sim\" cell needs --device ADDR (a running `hpsg sim serve`)", cell.path.display())
+        }
+        (DeviceConfig::Real(real), None) => DeviceChoice::Real(real.clone()),
+        (DeviceConfig::Real(_), Some(_)) => {
+            bail!("{}: a kind = \"real\" cell's devices are in the file; drop --device", cell.path.display())
+        }
+    };
     let opts = RunOptions {
         cell,
-        device_addr: args.device,
+        devices,
         episodes: args.episodes,
         seed: args.seed,
         out_dir: args.out.unwrap_or_else(|| default_out("run")),
