@@ -244,6 +244,9 @@ struct Shared {
     injection: FakeInjection,
     requests: u64,
     answers: u64,
+    /// Request-register writes (FC16 to 0x03E8) received since the last mark (a fault
+    /// injection, or [`FakeRobotiq::mark_writes`]); `None` before any mark.
+    writes_since_mark: Option<Vec<RobotRequest>>,
 }
 
 /// A fake 2F-85 serving on a pseudo-terminal until dropped. See the module documentation.
@@ -279,6 +282,7 @@ impl FakeRobotiq {
             injection: FakeInjection::None,
             requests: 0,
             answers: 0,
+            writes_since_mark: None,
         }));
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
@@ -298,8 +302,24 @@ impl FakeRobotiq {
     }
 
     /// Inject (or, with [`FakeInjection::None`], stop injecting) a fault in the answers.
+    /// Injecting a fault marks the write log ([`FakeRobotiq::writes_since_mark`]).
     pub fn set_injection(&self, injection: FakeInjection) {
-        lock(&self.shared).injection = injection;
+        let mut s = lock(&self.shared);
+        s.injection = injection;
+        if injection != FakeInjection::None {
+            s.writes_since_mark = Some(Vec::new());
+        }
+    }
+
+    /// Starts a new log of request-register writes.
+    pub fn mark_writes(&self) {
+        lock(&self.shared).writes_since_mark = Some(Vec::new());
+    }
+
+    /// The request-register writes (the robot's commands: activation, go-to) received
+    /// since the last mark, answered or not; `None` before any mark.
+    pub fn writes_since_mark(&self) -> Option<Vec<RobotRequest>> {
+        lock(&self.shared).writes_since_mark.clone()
     }
 
     /// Put an object at `gPO` = `at` (or take it away with `None`).
@@ -368,6 +388,11 @@ fn serve(master: &mut TTYPort, shared: &Mutex<Shared>, stop: &AtomicBool) {
             }
             s.requests += 1;
             s.device.last_request_at = Some(now);
+            if let (Request::WriteMultiple { address: REQUEST_ADDRESS, values, .. }, Some(log)) =
+                (&request, s.writes_since_mark.as_mut())
+            {
+                log.push(RobotRequest::from_registers(values));
+            }
             let mut answer = match s.injection {
                 FakeInjection::Exception(code) => {
                     Response::encode_exception(s.device.config.unit_id, request.function().code(), code)

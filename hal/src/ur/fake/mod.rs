@@ -10,6 +10,10 @@
 //!   [`FakeUrConfig::unlock_delay`];
 //! * [`FakeUr::drop_connections`]: every open RTDE and dashboard connection is shut down;
 //! * [`FakeUr::set_stalled`]: RTDE data packages stop (the connection stays open).
+//!
+//! Each injection marks the command log ([`FakeUr::mark_commands`] does it by hand):
+//! [`FakeUr::commands_since_mark`] is what the client sent after the fault, as the
+//! controller saw it.
 
 pub mod dashboard;
 pub mod rtde;
@@ -100,6 +104,8 @@ struct Inner {
     connections: Mutex<Vec<TcpStream>>,
     sessions: Mutex<Vec<SessionLog>>,
     commands: Mutex<Vec<Command>>,
+    /// Length of `commands` at the last fault injection (or [`FakeUr::mark_commands`]).
+    command_mark: Mutex<Option<usize>>,
     dashboard_log: Mutex<Vec<String>>,
     programs: Mutex<Vec<Result<String, String>>>,
 }
@@ -175,6 +181,7 @@ impl FakeUr {
             connections: Mutex::new(Vec::new()),
             sessions: Mutex::new(Vec::new()),
             commands: Mutex::new(Vec::new()),
+            command_mark: Mutex::new(None),
             dashboard_log: Mutex::new(Vec::new()),
             programs: Mutex::new(Vec::new()),
         });
@@ -214,9 +221,10 @@ impl FakeUr {
         sim.state(now)
     }
 
-    /// Injects a protective stop.
+    /// Injects a protective stop (and marks the command log).
     pub fn protective_stop(&self) {
         lock(&self.inner.sim).protective_stop(Instant::now());
+        self.mark_commands();
     }
 
     /// Sets the external force on the TCP (N): a contact for the motion script's guard.
@@ -229,16 +237,37 @@ impl FakeUr {
         lock(&self.inner.sim).robot_mode = mode;
     }
 
-    /// Stops (or resumes) the RTDE data packages of every connection.
+    /// Stops (or resumes) the RTDE data packages of every connection (stopping them marks
+    /// the command log).
     pub fn set_stalled(&self, stalled: bool) {
         self.inner.stalled.store(stalled, Ordering::Release);
+        if stalled {
+            self.mark_commands();
+        }
     }
 
-    /// Shuts down every open RTDE and dashboard connection.
+    /// Shuts down every open RTDE and dashboard connection (and marks the command log).
     pub fn drop_connections(&self) {
+        self.mark_commands();
+        self.close_connections();
+    }
+
+    fn close_connections(&self) {
         for c in lock(&self.inner.connections).drain(..) {
             let _ = c.shutdown(Shutdown::Both);
         }
+    }
+
+    /// Marks the command log: [`FakeUr::commands_since_mark`] starts here.
+    pub fn mark_commands(&self) {
+        let n = lock(&self.inner.commands).len();
+        *lock(&self.inner.command_mark) = Some(n);
+    }
+
+    /// The commands received since the last mark (a fault injection); `None` before any.
+    pub fn commands_since_mark(&self) -> Option<Vec<Command>> {
+        let mark = (*lock(&self.inner.command_mark))?;
+        Some(lock(&self.inner.commands).get(mark..).map(<[Command]>::to_vec).unwrap_or_default())
     }
 
     /// The commands the simulated motion script received, in order.
@@ -282,7 +311,7 @@ impl FakeUr {
 impl Drop for FakeUr {
     fn drop(&mut self) {
         self.inner.stopping.store(true, Ordering::Release);
-        self.drop_connections();
+        self.close_connections();
         for t in self.threads.drain(..) {
             let _ = t.join();
         }
