@@ -560,8 +560,19 @@ impl<A: Arm + ?Sized, G: Gripper + ?Sized> PrimitiveRun<'_, A, G> {
         let _ = self.arm_step(GraspPhase::Return, |a| a.move_joints(&cfg.home, &transit));
     }
 
-    /// Return home after a gripper failure (the arm itself is fine).
+    /// Return home after a gripper failure (the arm itself is fine) — unless the gripper
+    /// stopped answering: its fingers' state is unknown (an object may be held or
+    /// half-released), so the arm is left where it stopped and nothing more is commanded.
     fn go_home(&mut self, cfg: &GraspPrimitiveConfig) {
+        if self
+            .report
+            .fault
+            .as_ref()
+            .is_some_and(|f| f.device == Device::Gripper && f.kind == DeviceFaultKind::Transport)
+        {
+            tracing::error!("the gripper stopped answering: the arm stays where it is");
+            return;
+        }
         let transit = MoveOptions::new(cfg.transit);
         let _ = self.arm_step(GraspPhase::Return, |a| a.move_joints(&cfg.home, &transit));
     }
@@ -629,6 +640,8 @@ mod tests {
         lost_after_lift: bool,
         closed: bool,
         activation: ActivationStatus,
+        /// Answers `Communication` from the close on (the gripper stopped answering).
+        silent_from_close: bool,
     }
     struct Phases(Vec<GraspPhase>, bool);
     impl GraspObserver for Phases {
@@ -707,6 +720,9 @@ mod tests {
         }
         fn move_to(&mut self, c: &GripperCommand) -> Result<GripperStatus, GripperError> {
             c.validate()?;
+            if self.silent_from_close && c.position > 0.5 {
+                return Err(GripperError::Communication("no answer".into()));
+            }
             if self.activation != ActivationStatus::Activated {
                 return Err(GripperError::NotActivated);
             }
@@ -774,8 +790,23 @@ mod tests {
                 lost_after_lift: false,
                 closed: false,
                 activation: ActivationStatus::Activated,
+                silent_from_close: false,
             },
         )
+    }
+
+    #[test]
+    fn a_gripper_that_stops_answering_leaves_the_arm_where_it_stopped() {
+        let (mut arm, mut gripper) = devices(true);
+        gripper.silent_from_close = true;
+        let r = run_grasp_primitive(&mut arm, &mut gripper, &plan(PI), &config(), &mut NoObserver).unwrap();
+        let fault = r.fault.expect("a fault");
+        assert_eq!(
+            (fault.device, fault.phase, fault.kind),
+            (Device::Gripper, GraspPhase::Close, DeviceFaultKind::Transport)
+        );
+        // Approach and descent only: no return home after the gripper went silent.
+        assert_eq!(arm.log, ["joints q0=1.0", "linear q0=2.0 guard=true"]);
     }
 
     #[test]
