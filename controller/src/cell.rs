@@ -607,8 +607,10 @@ impl Supervisor {
             } else {
                 tracing::warn!("fault protective_stop: clearing it and retreating home");
                 if let Err((f, msg)) = self.home(true) {
-                    tracing::error!("recovery failed ({msg}); staying stopped");
-                    fatal = Some(f);
+                    // The cell stays in its protective stop: that is the stop's cause (a
+                    // real cell that may not unlock it lands here, refused before any motion).
+                    tracing::error!("recovery failed ({}: {msg}); staying stopped", f.name());
+                    fatal = Some(CellFault::ProtectiveStop);
                 }
             }
         } else if rec.fault.is_some_and(CellFault::retreats) || done.gripper.is_some_and(|g| g.fault.is_fault()) {
