@@ -38,6 +38,10 @@ pub struct UrDeviceConfig {
     /// CB-series).
     #[serde(default)]
     pub frequency_hz: Option<FrequencyHz>,
+    /// Periods without an RTDE data package before the watchdog stops the cell (3..=25;
+    /// 3 = 6 ms at 500 Hz). Raise it only on a controller PC that cannot keep the pace.
+    #[serde(default = "default_watchdog_periods")]
+    pub watchdog_periods: WatchdogPeriods,
     /// The active TCP in the flange frame (m, rotation vector rad): the gripper's fingertip
     /// centre. Set on the controller by the motion script.
     pub flange_from_tcp: UrPose,
@@ -87,6 +91,9 @@ fn default_script_port() -> TcpPort {
 }
 fn default_dashboard_port() -> TcpPort {
     TcpPort(hpsg_hal::ur::dashboard::DASHBOARD_PORT)
+}
+fn default_watchdog_periods() -> WatchdogPeriods {
+    WatchdogPeriods(3)
 }
 fn default_motion_timeout() -> Seconds {
     Seconds(30.0)
@@ -178,6 +185,26 @@ impl From<FrequencyHz> for f64 {
     }
 }
 
+/// The RTDE watchdog's limit in output periods: 3..=25.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "i64", into = "u32")]
+pub struct WatchdogPeriods(u32);
+
+impl TryFrom<i64> for WatchdogPeriods {
+    type Error = String;
+    fn try_from(n: i64) -> Result<Self, String> {
+        match u32::try_from(n) {
+            Ok(n) if (3..=25).contains(&n) => Ok(Self(n)),
+            _ => Err(format!("watchdog_periods {n} is outside 3..=25")),
+        }
+    }
+}
+impl From<WatchdogPeriods> for u32 {
+    fn from(w: WatchdogPeriods) -> Self {
+        w.0
+    }
+}
+
 /// A TCP port: 1..=65535.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "i64", into = "u16")]
@@ -255,6 +282,7 @@ impl UrDeviceConfig {
             rtde: RtdeConfig {
                 port: self.rtde_port.get(),
                 frequency_hz: self.frequency_hz.map(f64::from),
+                watchdog_periods: self.watchdog_periods.into(),
                 ..RtdeConfig::new(self.host.as_str())
             },
             script_port: self.script_port.get(),
@@ -347,6 +375,7 @@ mod tests {
         assert!((arm.flange_from_tcp.z - 0.174).abs() < 1e-12);
         assert!(!arm.allow_unlock_protective_stop, "unlocking must be opt-in");
         assert!(arm.rtde.inputs, "the arm needs the command registers");
+        assert_eq!(arm.rtde.watchdog_periods, 3);
         let g = real.gripper.gripper_config();
         assert_eq!((g.port.as_str(), g.unit_id), ("/dev/ttyUSB0", 9));
         assert_eq!(g.activation_timeout, std::time::Duration::from_secs(10));
@@ -375,6 +404,7 @@ mod tests {
         let g = good();
         let cases = [
             (g.replace("frequency_hz = 500.0", "frequency_hz = 1000.0"), "frequency_hz 1000 is outside (0, 500]"),
+            (g.replace("watchdog_periods = 3", "watchdog_periods = 1"), "watchdog_periods 1 is outside 3..=25"),
             (g.replace("unit_id = 9", "unit_id = 0"), "unit_id 0 is outside the Modbus range"),
             (g.replace("rtde_port = 30004", "rtde_port = 0"), "TCP port 0 is outside 1..=65535"),
             (g.replace("rtde_port = 30004", "rtde_port = 70000"), "TCP port 70000 is outside"),
