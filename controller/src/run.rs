@@ -74,6 +74,8 @@ pub struct RunOutcome {
     /// SIGINT / SIGTERM ended the run (after the attempt in progress).
     pub interrupted: bool,
     pub wall_s: f64,
+    /// What drove the run, for the report (and whether it has ground truth).
+    pub devices: String,
 }
 
 /// Ground truth over the device link's typed twin requests.
@@ -130,11 +132,16 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
             let devices = RemoteDevices::connect(addr, LinkOptions::default())
                 .with_context(|| format!("connecting to the devices at {addr}"))?;
             tracing::info!(device = devices.device(), %addr, "device link up");
+            let name = devices.device().to_string();
             let (arm, gripper, twin) = devices.split();
             let observer = Box::new(twin.phase_observer());
             let truth: Option<Box<dyn TruthSource>> =
                 if opts.truth { Some(Box::new(LinkTruth(twin.clone()))) } else { None };
-            drive(opts, started, calibration, pipeline, arm, gripper, observer, truth)
+            let devices = format!(
+                "device link at {addr} ({name}); ground truth {}",
+                if truth.is_some() { "from the simulator" } else { "not requested" }
+            );
+            drive(opts, started, calibration, pipeline, arm, gripper, observer, truth, devices)
         }
         DeviceChoice::Real(real) => {
             if opts.truth {
@@ -152,7 +159,14 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
             let gripper = Robotiq2f85::open(gripper_config.clone())
                 .with_context(|| format!("opening the 2F-85 on {}", gripper_config.port))?;
             tracing::info!(port = %gripper_config.port, "2F-85 up");
-            drive(opts, started, calibration, pipeline, arm, gripper, Box::new(NoObserver), None)
+            let devices = format!(
+                "real cell: UR arm at {} (RTDE {} Hz), Robotiq 2F-85 on {}; no ground truth (a real cell \
+                 has none: the metrics that need it are n/a)",
+                arm_config.rtde.host,
+                arm.client().frequency_hz(),
+                gripper_config.port
+            );
+            drive(opts, started, calibration, pipeline, arm, gripper, Box::new(NoObserver), None, devices)
         }
     }
 }
@@ -169,6 +183,7 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
     gripper: G,
     observer: Box<dyn GraspObserver + Send>,
     truth: Option<Box<dyn TruthSource>>,
+    devices: String,
 ) -> anyhow::Result<RunOutcome> {
     let file = &opts.cell.file;
     let guarded = GuardedArm::new(arm, MotionGuard::for_calibration(&calibration));
@@ -344,6 +359,7 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
         stopped_by_fault: stopped,
         interrupted: interrupt.load(std::sync::atomic::Ordering::Relaxed),
         wall_s: started.elapsed().as_secs_f64(),
+        devices,
     })
 }
 

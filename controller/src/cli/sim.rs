@@ -133,6 +133,7 @@ fn finish(opts: &RunOptions, title: &str) -> anyhow::Result<ExitCode> {
         title: title.to_string(),
         model: opts.cell.model_path.display().to_string(),
         cell: opts.cell.path.display().to_string(),
+        devices: outcome.devices.clone(),
         started_utc: String::new(),
         wall_s: outcome.wall_s,
         episodes: &outcome.episodes,

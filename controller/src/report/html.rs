@@ -110,7 +110,12 @@ pub(super) fn render_html(
     writeln!(h, "<header>\n<h1>{title}</h1>")?;
     // Header facts; empty ones are left out.
     let mut meta = Vec::new();
-    for (label, value) in [("model", &report.model), ("cell", &report.cell), ("started", &report.started_utc)] {
+    for (label, value) in [
+        ("model", &report.model),
+        ("cell", &report.cell),
+        ("devices", &report.devices),
+        ("started", &report.started_utc),
+    ] {
         if !value.is_empty() {
             meta.push(format!("{label} <b>{}</b>", html_escape(value)));
         }

@@ -75,6 +75,9 @@ pub struct RunReport<'a> {
     pub model: String,
     /// Cell file or description.
     pub cell: String,
+    /// The devices the run drove, and whether they know the ground truth (a real cell
+    /// says it has none: its ground-truth metrics are n/a, never estimated).
+    pub devices: String,
     pub started_utc: String,
     pub wall_s: f64,
     pub episodes: &'a [EpisodeRecord],

@@ -284,6 +284,7 @@ fn report<'a>(e: &'a [EpisodeRecord], a: &'a [AttemptRecord], s: &'a [StageSumma
         title: "hpsg sim <test> & co".into(),
         model: "reference.onnx".into(),
         cell: "cells/sim.toml".into(),
+        devices: "the MuJoCo twin <link> & co".into(),
         started_utc: "2025-01-01T00:00:00Z".into(),
         wall_s: 12.5,
         episodes: e,
@@ -398,7 +399,9 @@ fn html_handles_odd_inputs() {
     let s = summarize(r.episodes, r.attempts);
     let html = render_html(&r, &s, &|_| false).unwrap();
     assert!(html.contains("No stage latencies recorded."));
+    assert!(html.contains("devices <b>the MuJoCo twin &lt;link&gt; &amp; co</b>"), "devices are escaped");
     r.started_utc.clear();
+    r.devices.clear();
     r.wall_s = f64::NAN;
     let html = render_html(&r, &s, &|_| false).unwrap();
     assert!(html.contains("cell <b>cells/sim.toml</b></p>"), "wall time is not finite, started is empty");
