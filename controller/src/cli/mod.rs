@@ -56,7 +56,8 @@ pub enum Command {
     Model(model::ModelCmd),
     /// The simulated cell: start the MuJoCo twin and run episodes with the shipped model.
     Sim(Box<sim::SimArgs>),
-    /// Run the cell on its devices (`--device` = device link address).
+    /// Run the cell on its devices: a real cell's (UR arm, 2F-85) from its file, or a sim
+    /// cell's over the device link (`--device ADDR`).
     Run(sim::RunArgs),
     /// Frame-transport demo: a synthetic camera process and a watcher, over iceoryx2.
     Demo(demo::DemoArgs),
