@@ -191,3 +191,29 @@ fn a_motion_past_its_timeout_is_stopped() {
     std::thread::sleep(Duration::from_millis(50));
     assert_eq!(arm.state().expect("state").joints, held, "holds after the stop");
 }
+
+#[test]
+fn an_allowed_unlock_waits_out_the_controllers_refusal_and_gives_up_after_unlock_wait() {
+    let fake = FakeUr::spawn(FakeUrConfig { unlock_delay: Duration::from_millis(600), ..FakeUrConfig::default() })
+        .expect("fake UR");
+    let config = UrArmConfig { allow_unlock_protective_stop: true, ..arm_config(&fake) };
+    let mut arm =
+        UrArm::connect(UrArmConfig { unlock_wait: Duration::from_millis(200), ..config.clone() }).expect("arm");
+    fake.protective_stop();
+    let deadline = std::time::Instant::now() + Duration::from_secs(2);
+    while arm.protective_stop().expect("state").is_none() {
+        assert!(std::time::Instant::now() < deadline, "the stop never showed");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    // Shorter than the controller's refusal: refused, with the controller's words.
+    let err = arm.clear_protective_stop().expect_err("refused within the delay");
+    assert!(matches!(&err, ArmError::SafetyRefused { reason } if reason.contains("Cannot unlock")), "{err:?}");
+    assert_eq!(fake.state().safety_mode, SafetyMode::ProtectiveStop);
+    drop(arm);
+    // Long enough: asked again until the controller accepted.
+    let mut arm = UrArm::connect(config).expect("arm");
+    arm.clear_protective_stop().expect("unlocked once the controller accepts");
+    assert_eq!(fake.state().safety_mode, SafetyMode::Normal);
+    let asked = fake.dashboard_commands().iter().filter(|c| *c == "unlock protective stop").count();
+    assert!(asked >= 2, "asked {asked} times");
+}

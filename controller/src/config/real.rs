@@ -292,6 +292,7 @@ impl UrDeviceConfig {
             ack_timeout: self.ack_timeout_s.duration(),
             stop_deceleration_rad_s2: self.stop_deceleration_rad_s2,
             allow_unlock_protective_stop: self.allow_unlock_protective_stop,
+            ..UrArmConfig::new(self.host.as_str())
         }
     }
 

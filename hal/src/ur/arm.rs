@@ -14,11 +14,12 @@
 //!   [`ArmError::Timeout`];
 //! * [`Arm::stop`] sends `stopj` and waits for its acknowledgement;
 //! * the cell never unlocks a protective stop unless [`UrArmConfig::allow_unlock_protective_stop`]
-//!   (from the cell file) says so, and then only through the dashboard.
+//!   (from the cell file) says so, and then only through the dashboard (asking again while
+//!   the controller refuses, for up to [`UrArmConfig::unlock_wait`]).
 
 use super::client::{RtdeClient, RtdeConfig, RtdeError};
 use super::command::{Command, CommandKind, ScriptStatus};
-use super::dashboard::DashboardClient;
+use super::dashboard::{DashboardClient, DashboardError};
 use super::fault::UrFault;
 use super::modes::RuntimeState;
 use super::script::{self, SCRIPT_PORT};
@@ -47,11 +48,17 @@ pub struct UrArmConfig {
     pub stop_deceleration_rad_s2: f64,
     /// The cell file allows unlocking a protective stop (through the dashboard).
     pub allow_unlock_protective_stop: bool,
+    /// How long an allowed unlock keeps asking while the controller refuses (a UR refuses
+    /// within 5 s of the stop); the request is repeated every [`UNLOCK_RETRY`].
+    pub unlock_wait: Duration,
 }
+
+/// Interval between `unlock protective stop` requests while the controller refuses.
+pub const UNLOCK_RETRY: Duration = Duration::from_millis(250);
 
 impl UrArmConfig {
     /// Defaults for `host`: standard ports, no TCP offset, 30 s motions, 1 s acks, stopj at
-    /// 4 rad/s², no unlocking.
+    /// 4 rad/s², no unlocking (when allowed: asking for up to 6 s).
     pub fn new(host: impl Into<String>) -> Self {
         Self {
             rtde: RtdeConfig::new(host),
@@ -62,6 +69,7 @@ impl UrArmConfig {
             ack_timeout: Duration::from_secs(1),
             stop_deceleration_rad_s2: 4.0,
             allow_unlock_protective_stop: false,
+            unlock_wait: Duration::from_secs(6),
         }
     }
 }
@@ -316,7 +324,18 @@ impl Arm for UrArm {
         })?;
         let mut dashboard =
             DashboardClient::connect(&self.config.rtde.host, port, self.config.ack_timeout).map_err(comm)?;
-        dashboard.unlock_protective_stop().map_err(|e| ArmError::SafetyRefused { reason: e.to_string() })?;
+        // The controller refuses for 5 s after the stop: ask again until it accepts or
+        // `unlock_wait` has passed.
+        let give_up = Instant::now() + self.config.unlock_wait;
+        loop {
+            match dashboard.unlock_protective_stop() {
+                Ok(()) => break,
+                Err(DashboardError::UnlockRefused(_)) if Instant::now() + UNLOCK_RETRY < give_up => {
+                    std::thread::sleep(UNLOCK_RETRY);
+                }
+                Err(e) => return Err(ArmError::SafetyRefused { reason: e.to_string() }),
+            }
+        }
         let deadline = Instant::now() + Duration::from_secs(2);
         while self.client.latest().is_some_and(|s| s.state.safety_mode.stops_motion()) {
             if Instant::now() >= deadline {
