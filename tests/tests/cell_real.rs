@@ -43,11 +43,22 @@ static ONE_CELL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 impl Cell {
     fn new(test: &str, max_attempts: u32) -> Self {
+        Self::with_unlock(test, max_attempts, false)
+    }
+
+    /// `allow_unlock`: the cell file allows unlocking a protective stop (the fake refuses
+    /// for 300 ms after the stop, as a UR does for 5 s).
+    fn with_unlock(test: &str, max_attempts: u32, allow_unlock: bool) -> Self {
         // The arm starts at the cell's home (cells/ur5e.toml [motion] home), inside the
         // safety envelope: the guard refuses any motion that starts outside it.
         let one = ONE_CELL.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         let home = [-0.6560, -1.5557, -1.4450, -1.7117, std::f64::consts::FRAC_PI_2, 2.4856];
-        let ur = FakeUr::spawn(FakeUrConfig { initial_q: home, ..FakeUrConfig::default() }).expect("fake UR");
+        let ur = FakeUr::spawn(FakeUrConfig {
+            initial_q: home,
+            unlock_delay: Duration::from_millis(300),
+            ..FakeUrConfig::default()
+        })
+        .expect("fake UR");
         let gripper = FakeRobotiq::spawn(FakeConfig {
             activation_time: Duration::from_millis(100),
             object_at: Some(120),
@@ -80,6 +91,11 @@ impl Cell {
         t = replace(t, "frequency_hz = 500.0", "frequency_hz = 125.0");
         t = replace(t, "watchdog_periods = 3", "watchdog_periods = 10");
         t = replace(t, "port = \"/dev/ttyUSB0\"", &format!("port = {:?}", gripper.path()));
+        t = replace(
+            t,
+            "allow_unlock_protective_stop = false",
+            &format!("allow_unlock_protective_stop = {allow_unlock}"),
+        );
         t = replace(t, "max_attempts = 30", &format!("max_attempts = {max_attempts}"));
         // Debug builds on a shared machine: budgets that never make a cycle stale.
         t = replace(t, "infer = 1000.0", "infer = 20000.0");
@@ -245,4 +261,26 @@ fn a_gripper_that_stops_answering_ends_the_run_without_another_command() {
     assert_no_motion_after_fault(&cell.ur);
     let after = cell.ur.commands_since_mark().unwrap_or_default();
     assert!(motions(&after).is_empty(), "the arm moved after the gripper went silent: {after:?}");
+}
+
+#[test]
+fn a_cell_allowed_to_unlock_recovers_from_one_protective_stop_and_goes_on() {
+    let cell = Cell::with_unlock("real-unlock", 2, true);
+    let _camera = cell.camera();
+    let mut run = cell.run();
+    cell.wait_motions(2, &mut run);
+    cell.ur.protective_stop();
+    let out = run.wait_output(HANG_GUARD);
+    assert!(out.status.success(), "one protective stop per episode is recovered:\n{}", text(&out));
+    let report = cell.report();
+    let attempts = report["attempts"].as_array().expect("attempts");
+    assert_eq!(attempts.len(), 2, "{}", text(&out));
+    assert_eq!(attempts[0]["fault"], "protective_stop", "{}", attempts[0]);
+    assert!(attempts[1]["fault"].is_null() && attempts[1]["device_success"] == true, "{}", attempts[1]);
+    assert_eq!(report["episodes"][0]["end"], "attempt_limit");
+    let unlocks = cell.ur.dashboard_commands().iter().filter(|c| *c == "unlock protective stop").count();
+    assert!(unlocks >= 1, "unlocked through the dashboard: {:?}", cell.ur.dashboard_commands());
+    // After the unlock the arm went home and ran the second attempt.
+    let after = motions(&cell.ur.commands_since_mark().expect("marked"));
+    assert!(after.len() >= 5, "{after:?}");
 }
