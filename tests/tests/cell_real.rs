@@ -239,6 +239,27 @@ fn a_dropped_rtde_connection_mid_motion_ends_the_run_without_another_command() {
 }
 
 #[test]
+fn stalled_rtde_packages_trip_the_watchdog_and_end_the_run_without_another_command() {
+    let cell = Cell::new("real-stall", 3);
+    let _camera = cell.camera();
+    let mut run = cell.run();
+    cell.wait_motions(2, &mut run);
+    cell.ur.set_stalled(true); // the connection stays open, the packages stop
+    cell.gripper.mark_writes();
+    let out = run.wait_output(HANG_GUARD);
+    assert_eq!(out.status.code(), Some(EXIT_FAULT), "{}", text(&out));
+    let report = cell.report();
+    let ep = &report["episodes"][0];
+    assert_eq!((ep["end"].as_str(), ep["stop_fault"].as_str()), (Some("stopped"), Some("device_link")), "{ep}");
+    let last = report["attempts"].as_array().and_then(|a| a.last()).expect("an attempt").clone();
+    assert!(last["fault_message"].as_str().is_some_and(|m| m.contains("watchdog")), "{last}");
+    // The link's one stopj on the fault is the only thing the controller may see.
+    let after = cell.ur.commands_since_mark().expect("marked");
+    assert!(after.iter().all(|c| c.kind == CommandKind::StopJ), "commands after the stall: {after:?}");
+    assert_eq!(cell.gripper.writes_since_mark(), Some(Vec::new()), "the gripper was commanded after the stall");
+}
+
+#[test]
 fn a_gripper_that_stops_answering_ends_the_run_without_another_command() {
     let cell = Cell::new("real-gripper", 3);
     let _camera = cell.camera();
