@@ -9,6 +9,7 @@ mod gripper;
 mod kin;
 mod model;
 mod sim;
+mod ur;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -41,6 +42,9 @@ pub enum Command {
     /// Robotiq 2F-85 bring-up on its serial port: activate, open, close, status (JSON).
     #[command(subcommand)]
     Gripper(gripper::GripperCmd),
+    /// UR controller bring-up: one RTDE state, one dashboard command (JSON).
+    #[command(subcommand)]
+    Ur(ur::UrCmd),
     /// UR5e kinematics (FK / all IK solutions) as JSON.
     #[command(subcommand)]
     Kin(kin::KinCmd),
@@ -52,7 +56,8 @@ pub enum Command {
     Model(model::ModelCmd),
     /// The simulated cell: start the MuJoCo twin and run episodes with the shipped model.
     Sim(Box<sim::SimArgs>),
-    /// Run the cell on its devices (`--device` = device link address).
+    /// Run the cell on its devices: a real cell's (UR arm, 2F-85) from its file, or a sim
+    /// cell's over the device link (`--device ADDR`).
     Run(sim::RunArgs),
     /// Frame-transport demo: a synthetic camera process and a watcher, over iceoryx2.
     Demo(demo::DemoArgs),
@@ -78,6 +83,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Frames(cmd) => frames::run(cmd),
         Command::Demo(args) => demo::run(args),
         Command::Gripper(cmd) => gripper::run(cmd),
+        Command::Ur(cmd) => ur::run(cmd),
         Command::Kin(cmd) => kin::run(cmd),
         Command::Calib(cmd) => calib::run(cmd),
         Command::Model(cmd) => model::run(cmd),
