@@ -8,7 +8,8 @@
 //! * [`oracle`]: the six rules applied to the simulator's ground truth, with optional
 //!   noise;
 //! * [`agreement`]: pairwise agreement and Kendall's tau-b between two labelers;
-//! * [`export`]: the C(4,2) pairs, their mirror images, and the state-level 9:1 split.
+//! * [`export`]: the C(4,2) pairs, their mirror images, and the state-level 9:1 split;
+//! * [`sample`]: a small self-contained copy of some states, for tests and examples.
 //!
 //! Collection (which needs the twin) lives in `hpsg-train collect`; the labelling page in
 //! `hpsg-label`. Neither this crate nor they are linked into the deploy binary.
@@ -20,6 +21,7 @@ pub mod oracle;
 pub mod oracle_pass;
 pub mod pictures;
 pub mod record;
+pub mod sample;
 pub mod schema;
 pub mod stats;
 pub mod store;

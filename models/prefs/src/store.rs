@@ -109,6 +109,11 @@ impl PrefStore {
     /// range. The path is built from the state's integers only (see [`crate::pictures`]).
     pub fn picture_path(&self, state: StateId, picture: Picture) -> PrefResult<Option<PathBuf>> {
         let Some(name) = picture.file_name() else { return Ok(None) };
+        Ok(Some(self.state_picture_dir(state)?.join(name)))
+    }
+
+    /// The absolute folder of a stored state's pictures.
+    pub fn state_picture_dir(&self, state: StateId) -> PrefResult<PathBuf> {
         let (collection, episode, step) = self
             .conn
             .query_row("SELECT collection_id, episode, step FROM states WHERE id = ?1", [state.0], |r| {
@@ -116,7 +121,16 @@ impl PrefStore {
             })
             .optional()?
             .ok_or(PrefError::NoState(state.0))?;
-        Ok(Some(self.state_dir(collection, episode, step).join(name)))
+        Ok(self.state_dir(collection, episode, step))
+    }
+
+    /// The connection, for the crate's whole-database operations ([`crate::sample`]).
+    pub(crate) fn connection(&self) -> &Connection {
+        &self.conn
+    }
+
+    pub(crate) fn connection_mut(&mut self) -> &mut Connection {
+        &mut self.conn
     }
 
     /// The collection with `spec`'s model, scenario and seed, created if new.

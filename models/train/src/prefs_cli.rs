@@ -8,6 +8,7 @@ use clap::Subcommand;
 use hpsg_prefs::export::{ExportOptions, export};
 use hpsg_prefs::oracle::{OracleConfig, OracleNoise};
 use hpsg_prefs::oracle_pass::label_unlabelled;
+use hpsg_prefs::sample::{spread, write_sample};
 use hpsg_prefs::{LabelerName, PrefStore};
 use hpsg_train::collect::{CollectConfig, collect};
 use hpsg_train::env::EpisodeRules;
@@ -51,6 +52,18 @@ pub enum PrefsCommand {
         /// Only these labelers' labels (repeatable; default: everyone's).
         #[arg(long = "labeler")]
         labelers: Vec<String>,
+    },
+    /// Copy some states (spread evenly over the database), with their labels and pictures,
+    /// into a new small database: for tests and for sharing an example.
+    Sample {
+        #[arg(long)]
+        db: PathBuf,
+        /// The new database (must not exist; its pictures go beside it).
+        #[arg(long)]
+        out: PathBuf,
+        /// How many states to keep.
+        #[arg(long)]
+        states: usize,
     },
 }
 
@@ -126,6 +139,19 @@ pub fn run_prefs(command: PrefsCommand) -> Result<()> {
                 m.val.states,
                 m.val.pairs,
                 m.sha256
+            );
+        }
+        PrefsCommand::Sample { db, out, states } => {
+            let store = PrefStore::open(&db)?;
+            let keep = spread(&store.state_ids()?, states);
+            let m = write_sample(&store, &keep, &out)?;
+            println!(
+                "{}: {} states ({}), {} labels, {} pictures",
+                m.db.display(),
+                m.states.len(),
+                m.states.iter().map(|s| s.0.to_string()).collect::<Vec<_>>().join(", "),
+                m.labels,
+                m.picture_files
             );
         }
     }
