@@ -5,10 +5,12 @@
 use hpsg_hal::gripper::{ActivationStatus, Gripper, GripperError, GripperFault, ObjectDetection};
 use hpsg_hal::robotiq::frame::ExceptionCode;
 use hpsg_hal::robotiq::{FakeConfig, FakeInjection, FakeRobotiq, Robotiq2f85, Robotiq2f85Config};
+mod common;
+
+use common::{Kill, peer_json, peer_python, script};
 use serialport::{SerialPort, TTYPort};
 use std::io::{Read, Write};
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -149,39 +151,10 @@ fn without_traffic_the_gripper_faults_and_reactivation_clears_it() {
 
 // ---- pymodbus peers -----------------------------------------------------------------------
 
-fn peer_python() -> PathBuf {
-    let deps = std::env::var_os("HPSG_DEPS_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.deps"));
-    let py = deps.join("venv/bin/python");
-    assert!(py.is_file(), "{} missing: run scripts/setup.sh", py.display());
-    py
-}
-
-fn script(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python").join(name)
-}
-
-/// Kills the child on drop, so a failing test leaves no server running.
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn pymodbus_client_drives_the_fake() {
     let fake = fake(Some(200));
-    let out = Command::new(peer_python()).arg(script("robotiq_client.py")).arg(fake.path()).output().expect("python");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "pymodbus client failed\nstdout:\n{stdout}\nstderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
+    let v = peer_json(Command::new(peer_python()).arg(script("robotiq_client.py")).arg(fake.path()), "pymodbus client");
     assert_eq!(v["write_echo"], serde_json::json!([0x03E8, 3]));
     assert_eq!(v["activated"]["gsta"], 3);
     assert_eq!(v["activated"]["gact"], 1);

@@ -14,9 +14,11 @@ use hpsg_hal::ur::{
     DashboardClient, DashboardError, FakeUr, FakeUrConfig, RobotMode, RtdeClient, RtdeConfig, RtdeError, RuntimeState,
     SafetyMode, UrFault,
 };
+mod common;
+
+use common::{Kill, peer_json, peer_python, script};
 use std::io::{BufRead, BufReader, Write};
-use std::path::PathBuf;
-use std::process::{Child, Command as Process, Stdio};
+use std::process::{Command as Process, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -367,24 +369,6 @@ fn latency_and_jitter_over_10000_packages() {
 
 // ---- ur_rtde peer -------------------------------------------------------------------------
 
-fn peer_python() -> PathBuf {
-    let deps = std::env::var_os("HPSG_DEPS_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.deps"));
-    let py = deps.join("venv/bin/python");
-    assert!(py.is_file(), "{} missing: run scripts/setup.sh", py.display());
-    py
-}
-
-/// Kills the child on drop, so a failing test leaves no process running.
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 /// The peer tests bind the fixed port 30004: one at a time.
 static PORT_30004: Mutex<()> = Mutex::new(());
 
@@ -405,21 +389,17 @@ fn fake_on_30004(cfg: FakeUrConfig) -> Option<FakeUr> {
 #[test]
 fn ur_rtde_default_recipe_decodes_the_fakes_packages_on_e_series_and_cb3() {
     let _serial = PORT_30004.lock().unwrap_or_else(|p| p.into_inner());
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python/ur_rtde_peer.py");
+    let script = script("ur_rtde_peer.py");
     for (version, hz) in [
         (ControllerVersion { major: 5, minor: 11, bugfix: 1, build: 108318 }, 500.0),
         (ControllerVersion { major: 3, minor: 15, bugfix: 7, build: 0 }, 125.0),
     ] {
         let Some(fake) = fake_on_30004(FakeUrConfig { version, ..FakeUrConfig::default() }) else { return };
         fake.set_external_force(12.5);
-        let out = Process::new(peer_python()).arg(&script).arg("default").arg("127.0.0.1").output().expect("python");
-        let stdout = String::from_utf8_lossy(&out.stdout);
-        assert!(
-            out.status.success(),
-            "ur_rtde failed ({version}):\n{stdout}\n{}",
-            String::from_utf8_lossy(&out.stderr)
+        let v = peer_json(
+            Process::new(peer_python()).arg(&script).arg("default").arg("127.0.0.1"),
+            &format!("ur_rtde ({version})"),
         );
-        let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
         let log = &fake.sessions()[0];
         assert_eq!(log.output_frequency_hz, Some(hz), "{version}");
         let names = &log.output_names;
@@ -447,7 +427,7 @@ fn ur_rtde_receive_interface_and_dashboard_client_against_the_fake() {
     let _serial = PORT_30004.lock().unwrap_or_else(|p| p.into_inner());
     let cfg = FakeUrConfig { unlock_delay: Duration::ZERO, robot_mode: RobotMode::PowerOff, ..FakeUrConfig::default() };
     let Some(fake) = fake_on_30004(cfg.clone()) else { return };
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python/ur_rtde_peer.py");
+    let script = script("ur_rtde_peer.py");
     let mut child = Kill(
         Process::new(peer_python())
             .arg(script)
