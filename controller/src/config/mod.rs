@@ -260,11 +260,14 @@ impl CellConfig {
     }
 }
 
+/// What the cell-file tests share: a shipped cell file pointed at stand-in files.
 #[cfg(test)]
-mod tests {
-    use super::*;
+pub(crate) mod test_cell {
+    use std::path::{Path, PathBuf};
 
-    fn write_cell(dir: &Path, body: &str) -> PathBuf {
+    /// Writes `body` as `dir/cell.toml`, beside a stand-in calibration (`cal.toml`) and
+    /// model (`m.onnx`).
+    pub(crate) fn write_cell(dir: &Path, body: &str) -> PathBuf {
         std::fs::write(dir.join("cal.toml"), "x").unwrap();
         std::fs::write(dir.join("m.onnx"), "x").unwrap();
         let p = dir.join("cell.toml");
@@ -272,11 +275,22 @@ mod tests {
         p
     }
 
+    /// A shipped cell file's `text` with its calibration path `calibration` and the
+    /// shipped model pointed at the stand-ins.
+    pub(crate) fn shipped(text: &str, calibration: &str) -> String {
+        text.replace(&format!("\"{calibration}\""), "\"cal.toml\"")
+            .replace("\"../models/shipped/hpsg-binary-blocks10.onnx\"", "\"m.onnx\"")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_cell::{shipped, write_cell};
+    use super::*;
+
     /// The shipped example cell, pointed at stand-in files.
     fn good() -> String {
-        include_str!("../../../cells/sim.toml")
-            .replace("\"../calib/cells/sim.toml\"", "\"cal.toml\"")
-            .replace("\"../models/shipped/hpsg-binary-blocks10.onnx\"", "\"m.onnx\"")
+        shipped(include_str!("../../../cells/sim.toml"), "../calib/cells/sim.toml")
     }
 
     #[test]

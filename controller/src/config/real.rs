@@ -346,22 +346,12 @@ impl GripperDeviceConfig {
 
 #[cfg(test)]
 mod tests {
+    use crate::config::test_cell::{shipped, write_cell};
     use crate::config::{CellConfig, DeviceConfig};
-    use std::path::{Path, PathBuf};
-
-    fn write_cell(dir: &Path, body: &str) -> PathBuf {
-        std::fs::write(dir.join("cal.toml"), "x").unwrap();
-        std::fs::write(dir.join("m.onnx"), "x").unwrap();
-        let p = dir.join("cell.toml");
-        std::fs::write(&p, body).unwrap();
-        p
-    }
 
     /// The shipped real cell, pointed at stand-in files.
     fn good() -> String {
-        include_str!("../../../cells/ur5e.toml")
-            .replace("\"../calib/cells/ur5e.toml\"", "\"cal.toml\"")
-            .replace("\"../models/shipped/hpsg-binary-blocks10.onnx\"", "\"m.onnx\"")
+        shipped(include_str!("../../../cells/ur5e.toml"), "../calib/cells/ur5e.toml")
     }
 
     #[test]
