@@ -82,7 +82,11 @@ impl MotionLimits {
 
     /// Checks every value is finite, positive and within [`MotionLimits::UR5E_MAX`].
     pub fn validate(&self) -> Result<(), ArmError> {
-        let max = Self::UR5E_MAX;
+        self.validate_within(&Self::UR5E_MAX)
+    }
+
+    /// Checks every value is finite, positive and at most the same field of `max`.
+    pub fn validate_within(&self, max: &MotionLimits) -> Result<(), ArmError> {
         let fields = [
             ("joint_speed_rad_s", self.joint_speed_rad_s, max.joint_speed_rad_s),
             ("joint_accel_rad_s2", self.joint_accel_rad_s2, max.joint_accel_rad_s2),

@@ -7,7 +7,7 @@
 //! and forces stay in `[motion]` (shared with the simulated cell); `[device.arm.limits]`
 //! caps them for this arm, checked against `[motion]` when the file loads.
 
-use hpsg_hal::arm::MotionLimits;
+use hpsg_hal::arm::{ArmError, MotionLimits};
 use hpsg_hal::geometry::UrPose;
 use hpsg_hal::robotiq::Robotiq2f85Config;
 use hpsg_hal::ur::{RtdeConfig, UrArmConfig};
@@ -317,19 +317,12 @@ impl UrDeviceConfig {
 }
 
 fn exceeds(what: &str, l: &MotionLimits, cap_name: &str, cap: &MotionLimits) -> Result<(), String> {
-    let pairs = [
-        ("joint_speed_rad_s", l.joint_speed_rad_s, cap.joint_speed_rad_s),
-        ("joint_accel_rad_s2", l.joint_accel_rad_s2, cap.joint_accel_rad_s2),
-        ("tcp_speed_m_s", l.tcp_speed_m_s, cap.tcp_speed_m_s),
-        ("tcp_accel_m_s2", l.tcp_accel_m_s2, cap.tcp_accel_m_s2),
-        ("tcp_angular_speed_rad_s", l.tcp_angular_speed_rad_s, cap.tcp_angular_speed_rad_s),
-    ];
-    for (key, v, c) in pairs {
-        if !(v.is_finite() && v > 0.0 && v <= c) {
-            return Err(format!("{what}.{key} = {v} must be positive and at most {c} ({cap_name})"));
+    l.validate_within(cap).map_err(|e| match e {
+        ArmError::InvalidLimits { what: key, value, max } => {
+            format!("{what}.{key} = {value} must be positive and at most {max} ({cap_name})")
         }
-    }
-    Ok(())
+        other => format!("{what}: {other}"),
+    })
 }
 
 impl GripperDeviceConfig {
