@@ -73,6 +73,14 @@ impl Pipeline {
         Self::from_bytes(&bytes, path, expected_kind, config)
     }
 
+    /// Loads a model file of either kind (a policy's Q maps or a reward model's logit
+    /// maps: the same pipeline), refusing it only if it breaks the contract. For tools that
+    /// show any model (`hpsg model run`); the cell loads with [`Pipeline::load`].
+    pub fn load_any(path: &Path, config: &RuntimeConfig) -> Result<Self, ModelError> {
+        let bytes = std::fs::read(path).map_err(|source| ModelError::Unreadable { path: path.to_owned(), source })?;
+        Self::from_bytes_of(&bytes, path, None, config)
+    }
+
     /// As [`Pipeline::load`], from bytes in memory; `label` names the model in errors.
     pub fn from_bytes(
         bytes: &[u8],
@@ -80,9 +88,18 @@ impl Pipeline {
         expected_kind: ModelKind,
         config: &RuntimeConfig,
     ) -> Result<Self, ModelError> {
+        Self::from_bytes_of(bytes, label, Some(expected_kind), config)
+    }
+
+    fn from_bytes_of(
+        bytes: &[u8],
+        label: &Path,
+        expected_kind: Option<ModelKind>,
+        config: &RuntimeConfig,
+    ) -> Result<Self, ModelError> {
         let refused = |violation| ModelError::Refused { path: label.to_owned(), violation };
         let model = crate::onnx::decode(bytes).map_err(refused)?;
-        let contract = crate::onnx::validate_model(&model, Some(expected_kind)).map_err(refused)?;
+        let contract = crate::onnx::validate_model(&model, expected_kind).map_err(refused)?;
         drop(model);
         let pre = Preprocessor::from_contract(&contract).map_err(refused)?;
         let post = Postprocessor::from_contract(&contract).map_err(refused)?;

@@ -17,7 +17,8 @@ use std::process::ExitCode;
 pub enum ModelCmd {
     /// Print a model's contract as JSON; exit 3 if the model breaks it.
     Inspect { file: PathBuf },
-    /// Run a model on one RGB-D frame and write the heightmap with the 8 Q maps and the chosen grasp.
+    /// Run a model on one RGB-D frame and write the heightmap with its 8 maps and the best
+    /// grasp: Q maps of a policy, or reward maps (σ of the logits) of a reward model.
     Run(RunArgs),
     /// Per-stage latency (pre, ORT, post, argmax; median and p99) on a synthetic blocks heightmap.
     Bench(BenchArgs),
@@ -60,7 +61,7 @@ pub struct BenchArgs {
 
 fn load(file: &Path, threads: usize) -> anyhow::Result<Pipeline> {
     let cfg = RuntimeConfig { intra_threads: threads, ..RuntimeConfig::default() };
-    Pipeline::load(file, ModelKind::Policy, &cfg).with_context(|| format!("loading model {}", file.display()))
+    Pipeline::load_any(file, &cfg).with_context(|| format!("loading model {}", file.display()))
 }
 
 pub fn run(cmd: ModelCmd) -> anyhow::Result<ExitCode> {
@@ -106,7 +107,21 @@ fn run_on_frame(a: RunArgs) -> anyhow::Result<()> {
     projector.project(&view, &mut hm).context("projecting the frame into the heightmap")?;
     let mut p = load(&a.file, a.threads)?;
     let times = p.infer_timed(&hm).context("running the model")?;
-    let q = p.qmaps();
+    let kind = p.contract().kind;
+    // A reward model's maps are logits; its rewards are σ(logit) (hpsg-train's reward model).
+    let mut rewards;
+    let q = match kind {
+        ModelKind::Policy => p.qmaps(),
+        ModelKind::Reward => {
+            rewards = p.qmaps().clone();
+            for v in rewards.as_mut_slice() {
+                if v.is_finite() {
+                    *v = 1.0 / (1.0 + (-*v).exp());
+                }
+            }
+            &rewards
+        }
+    };
     let best = argmax(q.view());
     let mut scored = Vec::with_capacity(4);
     Explorer::new(0, ExplorationRule::default()).candidates(q.view(), 4, &mut scored);
@@ -117,6 +132,8 @@ fn run_on_frame(a: RunArgs) -> anyhow::Result<()> {
         "{}",
         serde_json::json!({
             "out": a.out,
+            "kind": kind.as_str(),
+            "maps": match kind { ModelKind::Policy => "Q values", ModelKind::Reward => "rewards σ(logit)" },
             "best": best,
             "candidates": others,
             "ms": { "pre": times.pre.as_secs_f64() * 1e3, "ort": times.ort.as_secs_f64() * 1e3, "post": times.post.as_secs_f64() * 1e3 },

@@ -28,15 +28,28 @@ use crate::run::StepMetrics;
 const SIZE_PX: (u32, u32) = (820, 660);
 const FONT: &str = "sans-serif";
 
-const LOSS: RGBColor = RGBColor(200, 30, 30);
-const SUCCESS: RGBColor = RGBColor(30, 150, 50);
+/// Colours of the panels' lines.
+pub const LOSS: RGBColor = RGBColor(200, 30, 30);
+/// Colour of success lines.
+pub const SUCCESS: RGBColor = RGBColor(30, 150, 50);
 const EVAL: RGBColor = RGBColor(11, 93, 30);
-const REWARD: RGBColor = RGBColor(40, 70, 200);
-const EPSILON: RGBColor = RGBColor(150, 150, 150);
+/// Colour of reward lines.
+pub const REWARD: RGBColor = RGBColor(40, 70, 200);
+/// Colour of secondary lines.
+pub const EPSILON: RGBColor = RGBColor(150, 150, 150);
+/// Colours of one line per series (Table I's rows).
+pub const SERIES: [RGBColor; 6] = [
+    RGBColor(90, 90, 90),
+    RGBColor(200, 120, 20),
+    RGBColor(150, 60, 170),
+    RGBColor(20, 150, 170),
+    RGBColor(40, 70, 200),
+    RGBColor(200, 30, 30),
+];
 const GRID: RGBColor = RGBColor(235, 235, 235);
 
 /// Moving average of `(step, value)` points over `window` points.
-fn smooth(points: &[(u64, f64)], window: usize) -> Vec<(u64, f64)> {
+pub fn smooth(points: &[(u64, f64)], window: usize) -> Vec<(u64, f64)> {
     let w = window.max(1);
     let mut out = Vec::with_capacity(points.len());
     let mut sum = 0.0;
@@ -51,7 +64,7 @@ fn smooth(points: &[(u64, f64)], window: usize) -> Vec<(u64, f64)> {
 }
 
 /// `[lo, hi]` of the finite values, `(0, 1)` when there are none.
-fn range(pts: &[(u64, f64)]) -> (f64, f64) {
+pub fn range(pts: &[(u64, f64)]) -> (f64, f64) {
     let vals = pts.iter().map(|p| p.1).filter(|v| v.is_finite());
     let lo = vals.clone().fold(f64::INFINITY, f64::min);
     let hi = vals.fold(f64::NEG_INFINITY, f64::max);
@@ -59,11 +72,16 @@ fn range(pts: &[(u64, f64)]) -> (f64, f64) {
 }
 
 /// One panel: title, y range, lines (points, colour) and dots.
-struct Panel {
-    title: String,
-    range: (f64, f64),
-    lines: Vec<(Vec<(u64, f64)>, RGBColor)>,
-    dots: Vec<(u64, f64)>,
+#[derive(Debug, Clone)]
+pub struct Panel {
+    /// Caption.
+    pub title: String,
+    /// y range.
+    pub range: (f64, f64),
+    /// Lines: points and colour.
+    pub lines: Vec<(Vec<(u64, f64)>, RGBColor)>,
+    /// Dots.
+    pub dots: Vec<(u64, f64)>,
 }
 
 /// The three panels; `evals` are `(step, grasp success)` of the greedy evaluations.
@@ -111,7 +129,12 @@ fn ensure_font() -> Result<(), String> {
 }
 
 /// Draws the panels stacked on `root`, x over `[0, max_step]`.
-fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, panels: &[Panel], max_step: u64) -> Result<(), String> {
+fn draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    panels: &[Panel],
+    max_step: u64,
+    x_desc: &str,
+) -> Result<(), String> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(err)?;
     let last = panels.len().saturating_sub(1);
@@ -129,7 +152,7 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, panels: &[Panel], max
         let mut mesh = chart.configure_mesh();
         mesh.x_labels(5).y_labels(3).bold_line_style(GRID).light_line_style(TRANSPARENT).label_style((FONT, 11));
         if k == last {
-            mesh.x_desc("env step").axis_desc_style((FONT, 12));
+            mesh.x_desc(x_desc).axis_desc_style((FONT, 12));
         }
         mesh.draw().map_err(err)?;
         for (pts, colour) in &p.lines {
@@ -147,14 +170,19 @@ fn max_step(metrics: &[StepMetrics], evals: &[(u64, f64)]) -> u64 {
 
 /// Draws the curves of `metrics` as a PNG into `path` (no evaluation dots).
 pub fn write_curves(metrics: &[StepMetrics], window: usize, path: &Path) -> Result<(), TrainError> {
+    write_panels_png(&panels(metrics, &[], window), max_step(metrics, &[]), "env step", path)
+}
+
+/// Draws `panels` stacked, x over `[0, max_x]` labelled `x_desc`, as a PNG into `path`.
+pub fn write_panels_png(panels: &[Panel], max_x: u64, x_desc: &str, path: &Path) -> Result<(), TrainError> {
     let fail = |reason: String| TrainError::io(path, std::io::Error::other(reason));
     ensure_font().map_err(fail)?;
-    let (w, h) = SIZE_PX;
+    let (w, h) = (SIZE_PX.0, (SIZE_PX.1 / 3) * panels.len().max(1) as u32);
     let mut rgb = vec![0u8; 3 * w as usize * h as usize];
     {
         let backend =
             BitMapBackend::<RGBPixel>::with_buffer_and_format(&mut rgb, (w, h)).map_err(|e| fail(e.to_string()))?;
-        draw(&backend.into_drawing_area(), &panels(metrics, &[], window), max_step(metrics, &[])).map_err(fail)?;
+        draw(&backend.into_drawing_area(), panels, max_x.max(1), x_desc).map_err(fail)?;
     }
     let file = std::fs::File::create(path).map_err(|e| TrainError::io(path, e))?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
@@ -179,7 +207,7 @@ pub fn write_curves_svg(
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, SIZE_PX).into_drawing_area();
-        draw(&root, &panels(metrics, evals, window), max_step(metrics, evals)).map_err(fail)?;
+        draw(&root, &panels(metrics, evals, window), max_step(metrics, evals), "env step").map_err(fail)?;
     }
     std::fs::write(path, svg).map_err(|e| TrainError::io(path, e))
 }
@@ -207,6 +235,8 @@ mod tests {
                 parts: Default::default(),
                 learn: Default::default(),
                 done_at_s: i as f64,
+                rm_score: None,
+                log_ratio: None,
             })
             .collect()
     }
