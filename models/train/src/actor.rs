@@ -144,7 +144,7 @@ pub struct Actor<'a> {
     /// Makes a fresh environment for evaluations.
     pub make_env: &'a dyn Fn() -> Result<Box<dyn GraspEnv>, TrainError>,
     /// The reward.
-    pub reward: &'a dyn Reward,
+    pub reward: &'a mut dyn Reward,
     /// Counters and the episode in progress.
     pub state: &'a mut RunState,
     /// Which version acts at each step.
@@ -207,7 +207,8 @@ impl Actor<'_> {
                 self.env.observe(&mut next)?;
                 parts.add_observation(self.env.timings());
             }
-            let reward = self.reward.reward(&result.outcome);
+            let scored = self.reward.reward(&result.outcome, &hm, &sel.action.action)?;
+            let reward = scored.reward;
             let line = StepMetrics {
                 step,
                 episode: self.state.episode,
@@ -225,6 +226,8 @@ impl Actor<'_> {
                 parts,
                 learn: LearnTimes::default(),
                 done_at_s: 0.0,
+                rm_score: scored.model_score,
+                log_ratio: None,
             };
             let transition = Transition {
                 state: hm.clone(),

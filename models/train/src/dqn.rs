@@ -29,15 +29,15 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use std::time::Instant;
 
-use hpsg_models::contract::{INPUT_CHANNELS, Normalisation};
-use hpsg_models::postprocess::Postprocessor;
-use hpsg_models::preprocess::Preprocessor;
 use hpsg_models::rotation::RotationFrame;
 use hpsg_models::select::{ExplorationRule, argmax};
 use serde::{Deserialize, Serialize};
 
+pub use crate::crop::LearnWindow;
+use crate::crop::{ActionImages, forward_values};
 use crate::engine::{OnnxTemplate, OrtQ, PolicySnapshot, training_contract};
 use crate::error::TrainError;
+use crate::kl::KlRegulariser;
 use crate::net::{QNet, QNetConfig};
 use crate::replay::{ReplayBuffer, Transition};
 
@@ -79,6 +79,12 @@ pub struct DqnConfig {
     pub explore_min_cells: usize,
     /// ... or minimum yaw difference, degrees.
     pub explore_min_yaw_deg: f64,
+    /// Weight β of the fine-tuning stage's regulariser `β log(π_θ(a|s) / π_θ̂(a|s))`
+    /// (the paper's Eq. 4: 0.01; 0 = plain DQN, the pre-training stage). Needs the frozen
+    /// reference policy ([`Agent::set_reference`]) and full images (no `learn_crop`): the
+    /// yaw-specific softmax normalises over every cell of the executed rotation.
+    #[serde(default)]
+    pub kl_beta: f32,
 }
 
 impl DqnConfig {
@@ -97,6 +103,7 @@ impl Default for DqnConfig {
             huber_delta: 1.0,
             learn_crop: false,
             adam_epsilon: 1e-8,
+            kl_beta: 0.0,
             explore_min_cells: ExplorationRule::PAPER.min_cells,
             explore_min_yaw_deg: ExplorationRule::PAPER.min_yaw_deg,
         }
@@ -112,6 +119,9 @@ pub struct LearnStats {
     pub mean_q: f32,
     /// Mean TD target.
     pub mean_target: f32,
+    /// Mean `log(π_θ(a|s) / π_θ̂(a|s))` of the minibatch (fine-tuning only): the
+    /// regulariser is `kl_beta` times this, and the loss above includes it.
+    pub log_ratio: Option<f32>,
 }
 
 /// Wall time of the parts of one learning step, seconds.
@@ -136,9 +146,8 @@ pub struct Agent {
     target_q: OrtQ,
     template: OnnxTemplate,
     optim: ModuleOptimizer,
-    pre: Preprocessor,
-    post: Postprocessor,
-    input: Vec<f32>,
+    images: ActionImages,
+    kl: Option<KlRegulariser>,
     learn_steps: u64,
 }
 
@@ -162,11 +171,20 @@ impl Agent {
                 "learning on crops needs a net without batch norm (its batch statistics couple every pixel)".into(),
             ));
         }
+        if !(0.0..1.0).contains(&cfg.kl_beta) || (cfg.kl_beta > 0.0 && cfg.learn_crop) {
+            return Err(TrainError::Config(format!(
+                "the fine-tuning regulariser needs 0 <= beta < 1 and full images, not crops (got beta {}, crops {})",
+                cfg.kl_beta, cfg.learn_crop
+            )));
+        }
         let frame = RotationFrame::new(geometry.heightmap_size, geometry.padded_size)
             .map_err(|v| TrainError::Config(format!("geometry: {v}")))?;
-        let post = Postprocessor::new(frame.clone(), net_config.output_stride)
-            .map_err(|v| TrainError::Config(format!("geometry: {v}")))?;
-        let pre = Preprocessor::new(frame, &Normalisation::VPG);
+        let window = if cfg.learn_crop {
+            LearnWindow::receptive(geometry.padded_size, &net_config)
+        } else {
+            LearnWindow::full(geometry.padded_size, net_config.output_stride)
+        };
+        let images = ActionImages::new(frame, net_config.output_stride, window)?;
         let train_device = Device::flex().autodiff();
         let online = net_config.init(seed, &train_device)?;
         let target = online.valid();
@@ -174,7 +192,6 @@ impl Agent {
         let target_q = OrtQ::new(&template.snapshot(&target, 0)?)?;
         let optim = AdamConfig::new().with_epsilon(cfg.adam_epsilon).init();
         Ok(Self {
-            input: vec![0.0; pre.input_len()],
             net_config,
             cfg,
             train_device,
@@ -183,10 +200,20 @@ impl Agent {
             target_q,
             template,
             optim,
-            pre,
-            post,
+            images,
+            kl: None,
             learn_steps: 0,
         })
+    }
+
+    /// Sets the frozen policy π_θ̂ of the fine-tuning regulariser (the policy before
+    /// fine-tuning, as an ONNX snapshot of the run's geometry).
+    pub fn set_reference(&mut self, reference: &PolicySnapshot) -> Result<(), TrainError> {
+        if self.cfg.kl_beta <= 0.0 {
+            return Err(TrainError::Config("a reference policy was given, but the regulariser's beta is 0".into()));
+        }
+        self.kl = Some(KlRegulariser::new(reference, self.images.postprocessor())?);
+        Ok(())
     }
 
     /// The network shape.
@@ -241,6 +268,12 @@ impl Agent {
         self.template.snapshot(&self.online, version)
     }
 
+    /// Any net of this agent's shape as an in-memory ONNX model (the traced graph with
+    /// its weights).
+    pub fn snapshot_of(&self, net: &QNet, version: u64) -> Result<PolicySnapshot, TrainError> {
+        self.template.snapshot(net, version)
+    }
+
     /// Refreshes the target network from the online one.
     pub fn sync_target(&mut self) -> Result<(), TrainError> {
         self.target = self.online.valid();
@@ -260,11 +293,10 @@ impl Agent {
         if batch.is_empty() {
             return Err(TrainError::Config("learning step on an empty minibatch".into()));
         }
+        if self.cfg.kl_beta > 0.0 && self.kl.is_none() {
+            return Err(TrainError::Config("fine-tuning needs its reference policy (Agent::set_reference)".into()));
+        }
         let t0 = Instant::now();
-        let p = self.pre.frame().padded_size();
-        let stride = self.net_config.output_stride;
-        let l = p / stride;
-        let image = INPUT_CHANNELS * p * p;
         let b = batch.len();
 
         // TD targets from the target network (no gradient, ONNX Runtime): the max of each
@@ -280,41 +312,22 @@ impl Agent {
         }
         let t1 = Instant::now();
 
-        // Executed-rotation images (or crops of them) and the taps selecting Q(s, a) from
-        // the output.
-        let window = self.learn_window();
-        let side = window.cells * stride;
-        let mut images = Vec::with_capacity(b * INPUT_CHANNELS * side * side);
-        let mut weights = vec![0.0f32; b * window.cells * window.cells];
-        for (k, t) in batch.iter().enumerate() {
-            let a = t.action;
-            let taps = self
-                .post
-                .taps(a.rotation, a.row, a.col)
-                .ok_or_else(|| TrainError::Config(format!("replayed action {a:?} outside the Q maps")))?;
-            // Taps index the [8][L][L] output; keep this rotation's (row, col) cells.
-            let cells: Vec<(usize, usize, f32)> =
-                taps.into_iter().map(|(idx, w)| ((idx % (l * l)) / l, idx % l, w)).collect();
-            let (r0, c0) = window.origin(&cells);
-            self.pre.process(&t.state, &mut self.input)?;
-            let rot = &self.input[a.rotation * image..(a.rotation + 1) * image];
-            for ch in 0..INPUT_CHANNELS {
-                for y in r0 * stride..r0 * stride + side {
-                    let row = ch * p * p + y * p + c0 * stride;
-                    images.extend_from_slice(&rot[row..row + side]);
-                }
-            }
-            for (i, j, w) in cells {
-                weights[(k * window.cells + (i - r0)) * window.cells + (j - c0)] += w;
-            }
+        // Executed-rotation images (or windows of them) and the taps selecting Q(s, a)
+        // from the output.
+        self.images.clear();
+        for t in &batch {
+            self.images.push(&t.state, t.action)?;
         }
-        let cells = window.cells * window.cells;
-        let x = Tensor::<4>::from_data(TensorData::new(images, [b, INPUT_CHANNELS, side, side]), &self.train_device);
-        let w = Tensor::<2>::from_data(TensorData::new(weights, [b, cells]), &self.train_device);
+        let (x, w) = self.images.tensors(&self.train_device);
         let y = Tensor::<1>::from_data(TensorData::new(targets.clone(), [b]), &self.train_device);
-        let out = self.online.forward(x).reshape([b, cells]);
-        let q: Tensor<1> = (out * w).sum_dim(1).reshape([b]);
-        let loss = huber(q.clone() - y, self.cfg.huber_delta).mean();
+        let (out, q) = forward_values(&self.online, x, w);
+        let mut loss = huber(q.clone() - y, self.cfg.huber_delta).mean();
+        let mut log_ratio = None;
+        if let Some(kl) = &mut self.kl {
+            let (term, mean) = kl.term(out, &batch, self.images.placed(), &self.train_device)?;
+            loss = loss + term * self.cfg.kl_beta;
+            log_ratio = Some(mean);
+        }
         let loss_value = to_vec(loss.clone())?.first().copied().unwrap_or(f32::NAN);
         let mean_q = to_vec(q.detach())?.iter().sum::<f32>() / b as f32;
         let grads = GradientsParams::from_grads(loss.backward(), &self.online);
@@ -326,7 +339,8 @@ impl Agent {
         if self.learn_steps.is_multiple_of(self.cfg.target_update) {
             self.sync_target()?;
         }
-        let stats = LearnStats { loss: loss_value, mean_q, mean_target: targets.iter().sum::<f32>() / b as f32 };
+        let stats =
+            LearnStats { loss: loss_value, mean_q, mean_target: targets.iter().sum::<f32>() / b as f32, log_ratio };
         let times = LearnTimes {
             target_s: (t1 - t0).as_secs_f64() + t3.elapsed().as_secs_f64(),
             forward_backward_s: (t2 - t1).as_secs_f64(),
@@ -336,52 +350,22 @@ impl Agent {
     }
 }
 
-/// The output cells the learner feeds: a `cells x cells` window of the `side x side`
-/// output map (the whole map unless learning on crops).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct LearnWindow {
-    /// Output side L.
-    pub side: usize,
-    /// Window side, cells.
-    pub cells: usize,
-    /// Cells kept on each side of the taps.
-    pub margin: usize,
-}
-
-impl LearnWindow {
-    /// Top-left cell of the window holding `taps` (row, col, weight) with `margin` cells
-    /// around them, clamped to the map (where the map's edge is the window's, the
-    /// convolutions see the same zero padding as on the full image).
-    pub fn origin(&self, taps: &[(usize, usize, f32)]) -> (usize, usize) {
-        let lo = |f: fn(&(usize, usize, f32)) -> usize| taps.iter().map(f).min().unwrap_or(0);
-        let clamp = |v: usize| v.saturating_sub(self.margin).min(self.side - self.cells);
-        (clamp(lo(|t| t.0)), clamp(lo(|t| t.1)))
-    }
-}
-
 impl Agent {
     /// The window the learner feeds (see [`DqnConfig::learn_crop`]).
     pub fn learn_window(&self) -> LearnWindow {
-        let side = self.pre.frame().padded_size() / self.net_config.output_stride;
-        if !self.cfg.learn_crop {
-            return LearnWindow { side, cells: side, margin: 0 };
-        }
-        // Half the receptive field in cells, plus one for the offset of a cell's centre.
-        let margin = self.net_config.receptive_field().div_ceil(2 * self.net_config.output_stride) + 1;
-        // The taps span at most 2 x 2 cells.
-        LearnWindow { side, cells: (2 + 2 * margin).min(side), margin }
+        self.images.window()
     }
 }
 
 /// Elementwise Huber: `0.5 d^2` for `|d| <= delta`, `delta (|d| - delta/2)` beyond,
 /// written as `m (|d| - m/2)` with `m = min(|d|, delta)`.
-fn huber(d: Tensor<1>, delta: f32) -> Tensor<1> {
+pub(crate) fn huber(d: Tensor<1>, delta: f32) -> Tensor<1> {
     let a = d.abs();
     let m = a.clone().clamp_max(delta);
     m.clone() * (a - m * 0.5)
 }
 
-fn to_vec<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, TrainError> {
+pub(crate) fn to_vec<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, TrainError> {
     t.into_data().try_to_vec::<f32>().map_err(|e| TrainError::Config(format!("tensor readback: {e:?}")))
 }
 

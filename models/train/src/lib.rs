@@ -33,6 +33,7 @@
 pub mod actor;
 pub mod bench;
 pub mod collect;
+pub mod crop;
 pub mod curves;
 pub mod dqn;
 pub mod engine;
@@ -40,12 +41,19 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod export;
+pub mod kl;
 pub mod learner;
 pub mod net;
+pub mod pairs;
 pub mod replay;
 pub mod reward;
+pub mod reward_model;
+pub mod rm_reward;
+pub mod rm_run;
 pub mod run;
 pub mod schedule;
 pub mod sim_env;
+pub mod synthetic_prefs;
+pub mod table1;
 
 pub use crate::error::TrainError;

@@ -6,6 +6,9 @@
 //! hpsg-train export runs/x/checkpoints/step-00020000 --out model.onnx
 //! hpsg-train best runs/x --export model.onnx            # best checkpoint by eval success
 //! hpsg-train eval --model model.onnx --scenario blocks10 --episodes 100 --out runs/x/eval
+//! hpsg-train reward --pairs runs/prefs/pairs --init runs/x/checkpoints/step-00019000 --out runs/rm
+//! hpsg-train finetune --reward wsr --rm runs/rm/reward-model.onnx --init CK --steps 2000 --out runs/wsr
+//! hpsg-train table1 --init CK --rm runs/rm/reward-model.onnx --out runs/table1
 //! ```
 
 use std::path::PathBuf;
@@ -14,10 +17,11 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 
 mod prefs_cli;
+mod stage3_cli;
 use hpsg_models::contract::Provenance;
 use hpsg_sim::env::AttemptExecution;
 use hpsg_train::export::{export_to_file, policy_contract};
-use hpsg_train::reward::reward_by_name;
+use hpsg_train::reward::RewardKind;
 use hpsg_train::run::{EnvSpec, RunConfig, Trainer, load_checkpoint_for_export};
 
 #[derive(Parser, Debug)]
@@ -31,9 +35,9 @@ struct Cli {
 enum Command {
     /// Pre-train with DQN (paper section III-B) into a run directory.
     Pretrain {
-        /// Reward: binary, binary-collision, binary-push, distance.
-        #[arg(long, default_value = "binary")]
-        reward: String,
+        /// Reward (rm-only and wsr belong to `finetune`).
+        #[arg(long, value_enum, default_value_t = RewardKind::Binary)]
+        reward: RewardKind,
         /// Env steps in total.
         #[arg(long, default_value_t = 20_000)]
         steps: u64,
@@ -168,6 +172,15 @@ enum Command {
     /// The preference dataset's export.
     #[command(subcommand)]
     Prefs(prefs_cli::PrefsCommand),
+    /// Train the reward model on exported preference pairs (Bradley–Terry, the paper's
+    /// schedule), starting from a policy checkpoint; exports `reward-model.onnx`.
+    Reward(stage3_cli::RewardArgs),
+    /// Fine-tune a policy checkpoint with a reward (the paper's stage 3: WSR or RM-only with
+    /// a reward model, or any other reward as a baseline), regularised towards it.
+    Finetune(stage3_cli::FinetuneArgs),
+    /// The paper's Table I: fine-tune and evaluate all six rewards with one budget (each
+    /// row a resumable run directory), and write the table and curves.
+    Table1(stage3_cli::Table1Args),
 }
 
 /// Network shape.
@@ -257,7 +270,7 @@ fn export_checkpoint(checkpoint: &std::path::Path, out: &std::path::Path) -> Res
     }
     let provenance = Provenance {
         run_id: cfg.run_id.clone(),
-        reward_type: reward_by_name(&cfg.reward)?.reward_type(),
+        reward_type: cfg.reward.reward_type(),
         step: state.step,
         dataset_hash: "none".to_owned(),
     };
@@ -294,11 +307,13 @@ fn main() -> Result<()> {
             let mut trainer = if resume {
                 Trainer::resume(&out).with_context(|| format!("resuming {}", out.display()))?
             } else {
-                reward_by_name(&reward)?;
+                if reward.needs_reward_model() {
+                    bail!("the `{reward}` reward fine-tunes a trained policy: use `hpsg-train finetune`");
+                }
                 let id = run_id.unwrap_or_else(|| {
                     out.file_name().map_or_else(|| "run".to_owned(), |n| n.to_string_lossy().into_owned())
                 });
-                let mut cfg = RunConfig::paper(&id, &reward, steps, seed);
+                let mut cfg = RunConfig::paper(&id, reward, steps, seed);
                 net.apply(&mut cfg);
                 cfg.dqn.batch_size = batch;
                 cfg.replay_capacity = replay_capacity;
@@ -313,29 +328,14 @@ fn main() -> Result<()> {
                 cfg.eval_episodes = eval_episodes;
                 Trainer::create(cfg, &out).with_context(|| format!("creating run {}", out.display()))?
             };
-            trainer.progress = true;
-            // Ctrl-C / SIGTERM: finish the step, checkpoint, exit; `--resume` continues.
-            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-                signal_hook::flag::register(sig, std::sync::Arc::clone(&stop)).context("installing signal handler")?;
-            }
-            trainer.stop = Some(stop);
-            let s = trainer.run(stop_after)?;
-            println!(
-                "{} steps done ({} this session, {:.1} s, {:.2} steps/s); last checkpoint: {}",
-                s.steps_done,
-                s.session_steps,
-                s.wall_s,
-                s.session_steps as f64 / s.wall_s.max(1e-9),
-                s.last_checkpoint.map_or_else(|| "none".to_owned(), |p| p.display().to_string())
-            );
+            run_trainer(&mut trainer, stop_after)?;
         }
         Command::Bench { steps, warmup, net, env, batch, summarize, label, out } => {
             let (dir, _scratch) = match summarize {
                 Some(dir) => (dir, None),
                 None => {
                     let scratch = tempfile::tempdir().context("scratch run directory")?;
-                    let mut cfg = RunConfig::paper("bench", "binary", steps, 1);
+                    let mut cfg = RunConfig::paper("bench", RewardKind::Binary, steps, 1);
                     net.apply(&mut cfg);
                     cfg.dqn.batch_size = batch;
                     cfg.env = env.spec()?;
@@ -391,6 +391,34 @@ fn main() -> Result<()> {
             prefs_cli::run_label_oracle(db, noise, noise_seed, labeler)?
         }
         Command::Prefs(command) => prefs_cli::run_prefs(command)?,
+        Command::Reward(args) => stage3_cli::run_reward(args)?,
+        Command::Finetune(args) => stage3_cli::run_finetune(args)?,
+        Command::Table1(args) => stage3_cli::run_table1(args)?,
     }
+    Ok(())
+}
+
+/// Ctrl-C / SIGTERM finish the step, checkpoint and stop; `--resume` continues.
+pub(crate) fn stop_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop)).context("installing signal handler")?;
+    }
+    Ok(stop)
+}
+
+/// Runs a trainer with a progress bar and the stop flag, and prints the summary.
+pub(crate) fn run_trainer(trainer: &mut Trainer, stop_after: Option<u64>) -> Result<()> {
+    trainer.progress = true;
+    trainer.stop = Some(stop_flag()?);
+    let s = trainer.run(stop_after)?;
+    println!(
+        "{} steps done ({} this session, {:.1} s, {:.2} steps/s); last checkpoint: {}",
+        s.steps_done,
+        s.session_steps,
+        s.wall_s,
+        s.session_steps as f64 / s.wall_s.max(1e-9),
+        s.last_checkpoint.map_or_else(|| "none".to_owned(), |p| p.display().to_string())
+    );
     Ok(())
 }

@@ -183,6 +183,17 @@ impl QNet {
     }
 }
 
+impl QNet {
+    /// The same net with `delta` added to every output (the head's bias): how the reward
+    /// model's logits are centred, since Bradley–Terry training fixes only their
+    /// differences (see `crate::reward_model`).
+    pub fn shift_output(mut self, delta: f32) -> Result<Self, TrainError> {
+        let bias = self.head.bias.take().ok_or_else(|| TrainError::Config("the head has no bias to shift".into()))?;
+        self.head.bias = Some(Param::from_tensor(bias.val() + delta));
+        Ok(self)
+    }
+}
+
 /// Flat parameter and running-statistics values in visiting order (for checkpoint
 /// comparisons), read through `valid()` so pending running-statistics updates are in.
 pub fn flat_params(net: &QNet) -> Vec<f32> {

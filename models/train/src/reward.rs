@@ -1,6 +1,7 @@
-//! Reward functions: the paper's stage-1 binary reward and the three human-engineered
-//! baselines of its Table I. One trait, one implementation each; the trainer only sees
-//! `&dyn Reward`.
+//! Reward functions: the paper's stage-1 binary reward, the three human-engineered
+//! baselines of its Table I, and (in [`crate::rm_reward`]) the two rewards of a trained
+//! reward model. One trait, one implementation each; the trainer only sees
+//! `&mut dyn Reward`, made from a [`RewardKind`] by [`make_reward`].
 //!
 //! | name | reward |
 //! | --- | --- |
@@ -8,14 +9,101 @@
 //! | `binary-collision` | -5 on a collision during descent, else binary |
 //! | `binary-push` | 1 on success, 0.5 for a failed grasp that changed the scene, else 0 (VPG) |
 //! | `distance` | `1 - tanh(d)`, `d` the gripper-to-object-centre distance in centimetres |
+//! | `rm-only` | `r(s, a)`, the reward model's score of the executed grasp (no success gate) |
+//! | `wsr` | the paper's Weighted Success Reward: `r(s, a)` if the grasp succeeded, else 0 |
 //!
 //! The paper writes `1 - tanh(p_grasp - p_obj)` without a unit; metres would make every
 //! reward ~1 (`tanh(0.02) = 0.02`), so `d` is measured in centimetres, where a grasp 1 cm
 //! off the centre earns 0.24 and one 3 cm off earns 0.005.
 
+use std::path::Path;
+
+use hpsg_calib::heightmap::Heightmap;
 use hpsg_models::contract::RewardType;
+use hpsg_models::select::GraspAction;
+use serde::{Deserialize, Serialize};
 
 use crate::error::TrainError;
+
+/// Which reward a run trains with (`config.json` and the CLI spell it in kebab-case).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardKind {
+    /// 1 on success, else 0.
+    Binary,
+    /// Binary with a -5 collision penalty.
+    #[serde(alias = "binary_collision")]
+    BinaryCollision,
+    /// Binary with VPG's 0.5 push reward.
+    #[serde(alias = "binary_push")]
+    BinaryPush,
+    /// `1 - tanh(d / 1 cm)`.
+    Distance,
+    /// The reward model's score, ungated.
+    #[serde(alias = "rm_only")]
+    RmOnly,
+    /// The reward model's score if the grasp succeeded, else 0.
+    Wsr,
+}
+
+impl RewardKind {
+    /// Every kind, in Table I's order.
+    pub const ALL: [RewardKind; 6] = [
+        RewardKind::Binary,
+        RewardKind::BinaryCollision,
+        RewardKind::BinaryPush,
+        RewardKind::Distance,
+        RewardKind::RmOnly,
+        RewardKind::Wsr,
+    ];
+
+    /// The contract's name of this reward (written into exported models).
+    pub fn reward_type(self) -> RewardType {
+        match self {
+            RewardKind::Binary => RewardType::Binary,
+            RewardKind::BinaryCollision => RewardType::BinaryCollision,
+            RewardKind::BinaryPush => RewardType::BinaryPush,
+            RewardKind::Distance => RewardType::Distance,
+            RewardKind::RmOnly => RewardType::RmOnly,
+            RewardKind::Wsr => RewardType::Wsr,
+        }
+    }
+
+    /// The CLI spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            RewardKind::Binary => "binary",
+            RewardKind::BinaryCollision => "binary-collision",
+            RewardKind::BinaryPush => "binary-push",
+            RewardKind::Distance => "distance",
+            RewardKind::RmOnly => "rm-only",
+            RewardKind::Wsr => "wsr",
+        }
+    }
+
+    /// The row name of the paper's Table I.
+    pub fn paper_name(self) -> &'static str {
+        match self {
+            RewardKind::Binary => "Binary",
+            RewardKind::BinaryCollision => "Binary + Collision",
+            RewardKind::BinaryPush => "Binary + Push",
+            RewardKind::Distance => "Distance",
+            RewardKind::RmOnly => "RM-only",
+            RewardKind::Wsr => "WSR",
+        }
+    }
+
+    /// Whether the reward needs a trained reward model.
+    pub fn needs_reward_model(self) -> bool {
+        matches!(self, RewardKind::RmOnly | RewardKind::Wsr)
+    }
+}
+
+impl std::fmt::Display for RewardKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
 
 /// What the environment reports about one executed grasp (ground truth in simulation).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,23 +119,50 @@ pub struct GraspOutcome {
     pub distance_m: Option<f64>,
 }
 
-/// A reward function r(outcome).
-pub trait Reward: Send + Sync {
+/// The reward of one grasp, and the reward model's score of it where one was asked.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scored {
+    /// What the learner trains on.
+    pub reward: f32,
+    /// The reward model's `r(s, a)` (rewards made from a reward model only).
+    pub model_score: Option<f32>,
+}
+
+/// A reward function r(s, a, outcome).
+pub trait Reward: Send {
     /// The contract's name of this reward (written into exported models).
     fn reward_type(&self) -> RewardType;
+    /// The reward of executing `action` in `state` with `outcome`.
+    fn reward(&mut self, outcome: &GraspOutcome, state: &Heightmap, action: &GraspAction)
+    -> Result<Scored, TrainError>;
+}
+
+/// A reward of the outcome alone (the human-engineered ones).
+pub trait OutcomeReward: Send {
+    /// The contract's name of this reward.
+    fn reward_type(&self) -> RewardType;
     /// The reward of one grasp.
-    fn reward(&self, outcome: &GraspOutcome) -> f32;
+    fn value(&self, outcome: &GraspOutcome) -> f32;
+}
+
+impl<T: OutcomeReward> Reward for T {
+    fn reward_type(&self) -> RewardType {
+        OutcomeReward::reward_type(self)
+    }
+    fn reward(&mut self, outcome: &GraspOutcome, _: &Heightmap, _: &GraspAction) -> Result<Scored, TrainError> {
+        Ok(Scored { reward: self.value(outcome), model_score: None })
+    }
 }
 
 /// 1 on success, else 0 (the paper's pre-training reward).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Binary;
 
-impl Reward for Binary {
+impl OutcomeReward for Binary {
     fn reward_type(&self) -> RewardType {
         RewardType::Binary
     }
-    fn reward(&self, o: &GraspOutcome) -> f32 {
+    fn value(&self, o: &GraspOutcome) -> f32 {
         if o.success { 1.0 } else { 0.0 }
     }
 }
@@ -65,14 +180,14 @@ impl Default for BinaryCollision {
     }
 }
 
-impl Reward for BinaryCollision {
+impl OutcomeReward for BinaryCollision {
     fn reward_type(&self) -> RewardType {
         RewardType::BinaryCollision
     }
-    fn reward(&self, o: &GraspOutcome) -> f32 {
+    fn value(&self, o: &GraspOutcome) -> f32 {
         // A collision is penalised even if the grasp then succeeded: the baseline exists
         // to teach safe descents.
-        if o.collision { self.penalty } else { Binary.reward(o) }
+        if o.collision { self.penalty } else { Binary.value(o) }
     }
 }
 
@@ -89,11 +204,11 @@ impl Default for BinaryPush {
     }
 }
 
-impl Reward for BinaryPush {
+impl OutcomeReward for BinaryPush {
     fn reward_type(&self) -> RewardType {
         RewardType::BinaryPush
     }
-    fn reward(&self, o: &GraspOutcome) -> f32 {
+    fn value(&self, o: &GraspOutcome) -> f32 {
         match (o.success, o.scene_changed) {
             (true, _) => 1.0,
             (false, true) => self.push_reward,
@@ -115,11 +230,11 @@ impl Default for Distance {
     }
 }
 
-impl Reward for Distance {
+impl OutcomeReward for Distance {
     fn reward_type(&self) -> RewardType {
         RewardType::Distance
     }
-    fn reward(&self, o: &GraspOutcome) -> f32 {
+    fn value(&self, o: &GraspOutcome) -> f32 {
         match o.distance_m {
             Some(d) if d.is_finite() => (1.0 - (d.abs() / self.scale_m).tanh()) as f32,
             _ => 0.0,
@@ -127,22 +242,26 @@ impl Reward for Distance {
     }
 }
 
-/// The CLI spellings, in help order.
-pub const REWARD_NAMES: [&str; 4] = ["binary", "binary-collision", "binary-push", "distance"];
-
-/// The reward named `name` (see [`REWARD_NAMES`]; the contract's snake_case works too).
-pub fn reward_by_name(name: &str) -> Result<Box<dyn Reward>, TrainError> {
-    Ok(match name {
-        "binary" => Box::new(Binary),
-        "binary-collision" | "binary_collision" => Box::new(BinaryCollision::default()),
-        "binary-push" | "binary_push" => Box::new(BinaryPush::default()),
-        "distance" => Box::new(Distance::default()),
-        other => {
+/// The reward of `kind`; `reward_model` is the `.onnx` reward model that `rm-only` and
+/// `wsr` score with (refused for the others, required by these two).
+pub fn make_reward(kind: RewardKind, reward_model: Option<&Path>) -> Result<Box<dyn Reward>, TrainError> {
+    Ok(match (kind, reward_model) {
+        (RewardKind::RmOnly | RewardKind::Wsr, Some(path)) => {
+            Box::new(crate::rm_reward::PreferenceReward::load(path, kind == RewardKind::Wsr)?)
+        }
+        (RewardKind::RmOnly | RewardKind::Wsr, None) => {
+            return Err(TrainError::Config(format!("the `{kind}` reward needs a reward model (--rm RM.onnx)")));
+        }
+        (_, Some(p)) => {
             return Err(TrainError::Config(format!(
-                "unknown reward `{other}`, expected one of {}",
-                REWARD_NAMES.join(", ")
+                "the `{kind}` reward does not use a reward model, but {} was given",
+                p.display()
             )));
         }
+        (RewardKind::Binary, None) => Box::new(Binary),
+        (RewardKind::BinaryCollision, None) => Box::new(BinaryCollision::default()),
+        (RewardKind::BinaryPush, None) => Box::new(BinaryPush::default()),
+        (RewardKind::Distance, None) => Box::new(Distance::default()),
     })
 }
 
@@ -156,28 +275,36 @@ mod tests {
 
     #[test]
     fn each_reward_matches_its_definition() {
-        assert_eq!(Binary.reward(&o(true, false, true, None)), 1.0);
-        assert_eq!(Binary.reward(&o(false, true, true, None)), 0.0);
+        assert_eq!(Binary.value(&o(true, false, true, None)), 1.0);
+        assert_eq!(Binary.value(&o(false, true, true, None)), 0.0);
         let c = BinaryCollision::default();
-        assert_eq!(c.reward(&o(true, true, false, None)), -5.0);
-        assert_eq!(c.reward(&o(true, false, false, None)), 1.0);
+        assert_eq!(c.value(&o(true, true, false, None)), -5.0);
+        assert_eq!(c.value(&o(true, false, false, None)), 1.0);
         let p = BinaryPush::default();
-        assert_eq!(p.reward(&o(false, false, true, None)), 0.5);
-        assert_eq!(p.reward(&o(false, false, false, None)), 0.0);
-        assert_eq!(p.reward(&o(true, false, true, None)), 1.0);
+        assert_eq!(p.value(&o(false, false, true, None)), 0.5);
+        assert_eq!(p.value(&o(false, false, false, None)), 0.0);
+        assert_eq!(p.value(&o(true, false, true, None)), 1.0);
         let d = Distance::default();
-        assert_eq!(d.reward(&o(false, false, false, Some(0.0))), 1.0);
-        assert!((d.reward(&o(false, false, false, Some(0.01))) - (1.0 - 1f64.tanh()) as f32).abs() < 1e-6);
-        assert_eq!(d.reward(&o(false, false, false, None)), 0.0);
-        assert_eq!(d.reward(&o(false, false, false, Some(f64::NAN))), 0.0);
+        assert_eq!(d.value(&o(false, false, false, Some(0.0))), 1.0);
+        assert!((d.value(&o(false, false, false, Some(0.01))) - (1.0 - 1f64.tanh()) as f32).abs() < 1e-6);
+        assert_eq!(d.value(&o(false, false, false, None)), 0.0);
+        assert_eq!(d.value(&o(false, false, false, Some(f64::NAN))), 0.0);
     }
 
     #[test]
-    fn names_round_trip() {
-        for n in REWARD_NAMES {
-            let r = reward_by_name(n).unwrap();
-            assert_eq!(r.reward_type().as_str().replace('_', "-"), n);
+    fn names_round_trip_and_models_are_required_exactly_where_used() {
+        for k in RewardKind::ALL {
+            assert_eq!(k.reward_type().as_str().replace('_', "-"), k.name());
+            let json = serde_json::to_string(&k).unwrap();
+            assert_eq!(json, format!("\"{}\"", k.name()));
+            assert_eq!(serde_json::from_str::<RewardKind>(&json).unwrap(), k);
+            let made = make_reward(k, None);
+            assert_eq!(made.is_ok(), !k.needs_reward_model(), "{k}");
+            if !k.needs_reward_model() {
+                assert!(make_reward(k, Some(Path::new("rm.onnx"))).is_err(), "{k} refuses a model it would not use");
+            }
         }
-        assert!(reward_by_name("wsr").is_err());
+        assert_eq!(serde_json::from_str::<RewardKind>("\"binary_collision\"").unwrap(), RewardKind::BinaryCollision);
+        assert!(serde_json::from_str::<RewardKind>("\"nope\"").is_err());
     }
 }

@@ -54,7 +54,7 @@ use crate::error::TrainError;
 use crate::learner::Learner;
 use crate::net::{QNet, QNetConfig};
 use crate::replay::{ReplayBuffer, RingSpec};
-use crate::reward::{Reward, reward_by_name};
+use crate::reward::{Reward, RewardKind, make_reward};
 use crate::schedule::{CosineWarmRestarts, EpsilonSchedule};
 
 /// Which environment to train in.
@@ -89,8 +89,8 @@ pub struct RunConfig {
     pub seed: u64,
     /// Env steps to run in total.
     pub steps: u64,
-    /// Reward name (see [`crate::reward::REWARD_NAMES`]).
-    pub reward: String,
+    /// The reward.
+    pub reward: RewardKind,
     /// Network shape.
     pub net: QNetConfig,
     /// Learner hyper-parameters.
@@ -122,7 +122,27 @@ pub struct RunConfig {
     /// [`crate::actor`]). Runs from before the threaded loop have none and get 1.
     #[serde(default = "one")]
     pub policy_lag: u64,
+    /// The fine-tuning stage (paper section III-D): the run starts from a trained policy
+    /// instead of a seeded net, and regularises towards it. `None`: pre-training.
+    #[serde(default)]
+    pub finetune: Option<FinetuneSpec>,
 }
+
+/// Where a fine-tuning run starts. [`Trainer::create`] copies both files into the run
+/// directory ([`INIT_NET`], [`REWARD_MODEL`]), so a run resumes and reproduces without them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FinetuneSpec {
+    /// The checkpoint directory of the policy the run starts from (its `online.bpk`); it is
+    /// also the frozen reference π_θ̂ of the regulariser.
+    pub init_checkpoint: PathBuf,
+    /// The reward model (`.onnx`, kind `reward`) of the `rm-only` and `wsr` rewards.
+    pub reward_model: Option<PathBuf>,
+}
+
+/// The starting (and reference) weights of a fine-tuning run, in its directory.
+pub const INIT_NET: &str = "init.bpk";
+/// The reward model of a fine-tuning run, in its directory.
+pub const REWARD_MODEL: &str = "reward-model.onnx";
 
 fn one() -> u64 {
     1
@@ -131,12 +151,12 @@ fn one() -> u64 {
 impl RunConfig {
     /// The paper's pre-training settings for `steps` steps with `reward`, in the cell's
     /// geometry, on the synthetic blocks scene (until the sim adapter lands).
-    pub fn paper(run_id: &str, reward: &str, steps: u64, seed: u64) -> Self {
+    pub fn paper(run_id: &str, reward: RewardKind, steps: u64, seed: u64) -> Self {
         Self {
             run_id: run_id.to_owned(),
             seed,
             steps,
-            reward: reward.to_owned(),
+            reward,
             // No batch norm, learning on crops: the learning step costs a tenth of a
             // full-image one with exactly its gradient (crate::dqn).
             net: QNetConfig { batch_norm: false, ..QNetConfig::default() },
@@ -153,6 +173,33 @@ impl RunConfig {
             eval_every: 0,
             eval_episodes: 10,
             policy_lag: 4,
+            finetune: None,
+        }
+    }
+
+    /// The paper's fine-tuning settings (section III-D) on top of a pre-training config
+    /// `base` (its net, geometry, environment and rules): `steps` more steps with `reward`
+    /// from `init_checkpoint`, lr fixed at 1e-5, ε linear 0.1 → 0.01 over the run, γ 0.5,
+    /// the regulariser with β = 0.01 on full images.
+    pub fn paper_finetune(
+        base: &RunConfig,
+        run_id: &str,
+        reward: RewardKind,
+        steps: u64,
+        init_checkpoint: PathBuf,
+        reward_model: Option<PathBuf>,
+    ) -> Self {
+        Self {
+            run_id: run_id.to_owned(),
+            steps,
+            reward,
+            dqn: DqnConfig { learn_crop: false, kl_beta: 0.01, gamma: 0.5, ..base.dqn.clone() },
+            lr: CosineWarmRestarts { base_lr: 1e-5, min_lr: 1e-5, t0: 1, t_mult: 1 },
+            epsilon: EpsilonSchedule { start: 0.1, end: 0.01, steps },
+            learn_start: base.dqn.batch_size,
+            eval_every: 0,
+            finetune: Some(FinetuneSpec { init_checkpoint, reward_model }),
+            ..base.clone()
         }
     }
 
@@ -173,7 +220,19 @@ impl RunConfig {
 
     fn validate(&self) -> Result<(), TrainError> {
         self.net.validate()?;
-        reward_by_name(&self.reward)?;
+        let rm = self.finetune.as_ref().and_then(|f| f.reward_model.as_ref());
+        if self.reward.needs_reward_model() != rm.is_some() {
+            return Err(TrainError::Config(format!(
+                "the `{}` reward {} a reward model (fine-tuning's --rm)",
+                self.reward,
+                if rm.is_some() { "does not use" } else { "needs" }
+            )));
+        }
+        if (self.dqn.kl_beta > 0.0) != self.finetune.is_some() {
+            return Err(TrainError::Config(
+                "the regulariser (kl_beta > 0) belongs to fine-tuning runs, and every fine-tuning run has it".into(),
+            ));
+        }
         if self.checkpoint_every == 0 || self.replay_capacity == 0 || self.policy_lag == 0 {
             return Err(TrainError::Config("checkpoint_every, replay_capacity and policy_lag must be >= 1".into()));
         }
@@ -224,6 +283,12 @@ pub struct StepMetrics {
     /// When the learner finished the step, seconds since this session started.
     #[serde(default)]
     pub done_at_s: f64,
+    /// The reward model's score `r(s, a)` of the executed grasp (rm-only and wsr runs).
+    #[serde(default)]
+    pub rm_score: Option<f32>,
+    /// The fine-tuning regulariser's mean `log(π_θ/π_θ̂)` of the learning step.
+    #[serde(default)]
+    pub log_ratio: Option<f32>,
 }
 
 /// Wall time of the parts of one env step, seconds.
@@ -410,39 +475,40 @@ impl Trainer {
             )));
         }
         std::fs::create_dir_all(dir.join("checkpoints")).map_err(|e| TrainError::io(dir, e))?;
+        if let Some(f) = &cfg.finetune {
+            copy(&f.init_checkpoint.join("online.bpk"), &dir.join(INIT_NET))?;
+            if let Some(rm) = &f.reward_model {
+                copy(rm, &dir.join(REWARD_MODEL))?;
+            }
+        }
+        let mut agent = Agent::new(cfg.net.clone(), cfg.dqn.clone(), cfg.geometry, cfg.seed)?;
+        if cfg.finetune.is_some() {
+            start_finetune(&mut agent, &cfg, dir)?;
+        }
+        let reward = run_reward(&cfg, dir)?;
         write(&dir.join("config.json"), &json(&cfg))?;
         write(&dir.join("metrics.jsonl"), b"")?;
-        let agent = Agent::new(cfg.net.clone(), cfg.dqn.clone(), cfg.geometry, cfg.seed)?;
         let mut env = make_env(&cfg)?;
         env.reset(mix(cfg.seed, 0, 2))?;
         let replay = ReplayBuffer::create(&dir.join(REPLAY_RING), cfg.ring_spec())?;
         let state = RunState { step: 0, learn_steps: 0, episode: 0, episode_actions: Vec::new(), replay_pushed: 0 };
         let known = vec![agent.snapshot(0)?];
-        Self::assemble(cfg, dir, agent, env, replay, state, known)
+        Self::assemble(cfg, dir, agent, reward, env, replay, state, known)
     }
 
     /// The trainer of `create` and `resume`, from its parts.
+    #[allow(clippy::too_many_arguments)]
     fn assemble(
         cfg: RunConfig,
         dir: &Path,
         agent: Agent,
+        reward: Box<dyn Reward>,
         env: Box<dyn GraspEnv>,
         replay: ReplayBuffer,
         state: RunState,
         known: Vec<PolicySnapshot>,
     ) -> Result<Self, TrainError> {
-        Ok(Self {
-            reward: reward_by_name(&cfg.reward)?,
-            replay,
-            state,
-            dir: dir.to_owned(),
-            cfg,
-            agent,
-            env,
-            known,
-            progress: false,
-            stop: None,
-        })
+        Ok(Self { reward, replay, state, dir: dir.to_owned(), cfg, agent, env, known, progress: false, stop: None })
     }
 
     /// Re-opens the run in `dir` at its latest checkpoint (or from scratch if none).
@@ -466,6 +532,10 @@ impl Trainer {
             .from_bytes(Bytes::from_bytes_vec(read(&ck.join("optim.bpk"))?))
             .map_err(record_err)?;
         agent.restore(online, target, optim, state.learn_steps)?;
+        if cfg.finetune.is_some() {
+            set_reference(&mut agent, &cfg, dir)?;
+        }
+        let reward = run_reward(&cfg, dir)?;
         // The actor resumes with the version it would have acted with at this step; if the
         // learner had already published the checkpoint step's own version, it is the
         // online net as saved.
@@ -487,7 +557,7 @@ impl Trainer {
         }
         truncate_metrics(&dir.join("metrics.jsonl"), state.step)?;
         truncate_evals(&dir.join("eval.jsonl"), state.step)?;
-        Self::assemble(cfg, dir, agent, env, replay, state, known)
+        Self::assemble(cfg, dir, agent, reward, env, replay, state, known)
     }
 
     /// The run's configuration.
@@ -545,7 +615,7 @@ impl Trainer {
             cfg,
             env: self.env.as_mut(),
             make_env: &make,
-            reward: self.reward.as_ref(),
+            reward: self.reward.as_mut(),
             state: &mut self.state,
             schedule,
             feed: PolicyFeed::new(feed_rx, self.known.drain(..)),
@@ -587,11 +657,37 @@ impl Trainer {
     pub fn provenance(&self) -> Result<Provenance, TrainError> {
         Ok(Provenance {
             run_id: self.cfg.run_id.clone(),
-            reward_type: self.reward.reward_type(),
+            reward_type: self.cfg.reward.reward_type(),
             step: self.state.step,
             dataset_hash: "none".to_owned(),
         })
     }
+}
+
+fn copy(from: &Path, to: &Path) -> Result<(), TrainError> {
+    std::fs::copy(from, to).map(|_| ()).map_err(|e| TrainError::io(from, e))
+}
+
+/// The run's reward (a reward model's from the run directory's copy).
+fn run_reward(cfg: &RunConfig, dir: &Path) -> Result<Box<dyn Reward>, TrainError> {
+    let rm = cfg.reward.needs_reward_model().then(|| dir.join(REWARD_MODEL));
+    make_reward(cfg.reward, rm.as_deref())
+}
+
+/// The frozen reference policy of a fine-tuning run: its starting weights.
+fn set_reference(agent: &mut Agent, cfg: &RunConfig, dir: &Path) -> Result<QNet, TrainError> {
+    let init = load_net(&cfg.net, &dir.join(INIT_NET), agent.train_device())?;
+    agent.set_reference(&agent.snapshot_of(&init, 0)?)?;
+    Ok(init)
+}
+
+/// A new fine-tuning run's agent: online and target nets are the starting weights, the
+/// optimiser is fresh, and the reference is set.
+fn start_finetune(agent: &mut Agent, cfg: &RunConfig, dir: &Path) -> Result<(), TrainError> {
+    let init = set_reference(agent, cfg, dir)?;
+    let target = init.valid();
+    let optim = AdamConfig::new().with_epsilon(cfg.dqn.adam_epsilon).init();
+    agent.restore(init, target, optim, 0)
 }
 
 /// Writes the checkpoint of `state` (every step before `state.step` learned); returns its

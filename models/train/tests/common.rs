@@ -9,7 +9,7 @@ use hpsg_train::run::{EnvSpec, RunConfig};
 use hpsg_train::schedule::{CosineWarmRestarts, EpsilonSchedule};
 
 pub fn tiny_config(steps: u64, seed: u64) -> RunConfig {
-    let mut cfg = RunConfig::paper("tiny", "binary", steps, seed);
+    let mut cfg = RunConfig::paper("tiny", hpsg_train::reward::RewardKind::Binary, steps, seed);
     cfg.net.base_width = 2;
     cfg.geometry = Geometry::CELL;
     cfg.dqn.batch_size = 4;

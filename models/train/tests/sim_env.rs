@@ -75,7 +75,7 @@ fn oracle_actions_succeed_refused_actions_change_nothing_and_replays_are_identic
 #[test]
 fn a_run_in_the_mujoco_cell_resumes_mid_episode_like_an_uninterrupted_run() {
     use hpsg_train::run::{EnvSpec, RunConfig, StepMetrics, Trainer};
-    let mut cfg = RunConfig::paper("sim-resume", "binary", 4, 5);
+    let mut cfg = RunConfig::paper("sim-resume", hpsg_train::reward::RewardKind::Binary, 4, 5);
     cfg.net.base_width = 2;
     cfg.env = EnvSpec::Sim {
         scenario: "blocks4".into(),

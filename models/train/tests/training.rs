@@ -147,15 +147,21 @@ fn resume_gives_the_same_checkpoint_as_an_uninterrupted_run() {
 
 #[test]
 fn every_reward_trains_and_bad_configs_are_refused() {
-    for reward in hpsg_train::reward::REWARD_NAMES {
+    use hpsg_train::reward::RewardKind;
+    for reward in RewardKind::ALL.into_iter().filter(|k| !k.needs_reward_model()) {
         let dir = tempfile::tempdir().unwrap();
         let mut cfg = common::tiny_config(6, 1);
-        cfg.reward = reward.to_owned();
+        cfg.reward = reward;
         Trainer::create(cfg, dir.path()).unwrap().run(None).unwrap();
     }
+    // A reward-model reward without a model, and a regulariser without a fine-tuning start.
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = common::tiny_config(6, 1);
-    cfg.reward = "nope".into();
+    cfg.reward = RewardKind::Wsr;
+    let err = Trainer::create(cfg, dir.path()).unwrap_err().to_string();
+    assert!(err.contains("needs a reward model"), "{err}");
+    let mut cfg = common::tiny_config(6, 1);
+    cfg.dqn.kl_beta = 0.01;
     assert!(Trainer::create(cfg, dir.path()).is_err());
     let cfg = common::tiny_config(2, 1);
     Trainer::create(cfg.clone(), dir.path()).unwrap();

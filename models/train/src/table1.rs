@@ -1,0 +1,349 @@
+//! The paper's Table I in the twin: six rewards, one budget, 300 held-out episodes each,
+//! through the controller.
+//!
+//! ```text
+//! runs/table1/
+//!   plan.json                      the budget and settings (resume refuses a different plan)
+//!   <row>/train/                   the fine-tuning run (crate::run), resumable
+//!   <row>/model.onnx               its export after the last step
+//!   <row>/eval/eval.json eval.md   `hpsg sim` over the held-out seeds (crate::eval)
+//!   table1.md table1.html table1.json   ours beside the paper's, with 95 % intervals
+//!   curves.png                     Fig. 4 style: success, collision, reward per row vs step
+//! ```
+//!
+//! **One budget.** Every row starts from the same pre-trained policy checkpoint and runs
+//! the same number of fine-tuning steps with the paper's stage-3 recipe (lr 1e-5, ε 0.1 →
+//! 0.01, γ 0.5, the regulariser with β = 0.01 towards the starting policy); only the
+//! reward differs. So "Binary" is the starting policy fine-tuned on the binary reward for
+//! as long as WSR is fine-tuned on WSR, and the human-engineered rows are what their reward
+//! makes of the same policy in the same budget. The paper trained its baselines by its own
+//! recipe, which it does not give in full; the plan written into the table says what ours is.
+//!
+//! A row is finished when its `eval/eval.json` exists for the plan's episodes and seeds; a
+//! re-run skips finished rows, resumes an interrupted training from its latest checkpoint,
+//! and re-exports and re-evaluates a trained row whose evaluation is missing.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use serde::{Deserialize, Serialize};
+
+use crate::curves::{Panel, SERIES, smooth, write_panels_png};
+use crate::error::TrainError;
+use crate::eval::{ControllerEval, eval_with_controller, write_eval};
+use crate::export::{export_to_file, policy_contract};
+use crate::reward::RewardKind;
+use crate::run::{RunConfig, StepMetrics, Trainer, load_checkpoint_for_export};
+
+/// The paper's Table I: (grasp success %, completion %, collision %).
+pub fn paper_row(kind: RewardKind) -> (f64, f64, f64) {
+    match kind {
+        RewardKind::Binary => (84.90, 99.00, 11.94),
+        RewardKind::BinaryCollision => (56.79, 52.33, 9.21),
+        RewardKind::BinaryPush => (78.68, 97.67, 17.06),
+        RewardKind::Distance => (72.07, 96.33, 23.32),
+        RewardKind::RmOnly => (89.30, 95.33, 4.59),
+        RewardKind::Wsr => (93.77, 99.67, 6.04),
+    }
+}
+
+/// What a Table I run does (`plan.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Table1Plan {
+    /// The pre-trained policy checkpoint every row starts from.
+    pub init: PathBuf,
+    /// The reward model of the RM-only and WSR rows.
+    pub reward_model: PathBuf,
+    /// Fine-tuning steps per row.
+    pub steps: u64,
+    /// Training seed (the same for every row).
+    pub seed: u64,
+    /// Env steps between checkpoints.
+    pub checkpoint_every: u64,
+    /// Evaluation episodes per row.
+    pub episodes: u64,
+    /// Scene seed of the first evaluation episode (held out: training episodes use seeds
+    /// derived from the run seed by `mix`, never this range).
+    pub first_seed: u64,
+    /// Evaluation scenario.
+    pub scenario: String,
+}
+
+/// One row of the table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Table1Row {
+    /// The reward.
+    pub reward: RewardKind,
+    /// The controller's evaluation.
+    pub eval: ControllerEval,
+    /// 95 % Wilson intervals of success, completion and collision, percent.
+    pub success_ci: (f64, f64),
+    /// Completion's interval.
+    pub completion_ci: (f64, f64),
+    /// Collision's interval.
+    pub collision_ci: (f64, f64),
+    /// The paper's figures.
+    pub paper: (f64, f64, f64),
+}
+
+/// `table1.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Table1 {
+    /// The plan.
+    pub plan: Table1Plan,
+    /// Finished rows.
+    pub rows: Vec<Table1Row>,
+    /// Rows not finished yet.
+    pub missing: Vec<RewardKind>,
+}
+
+/// The 95 % Wilson score interval of `k` successes in `n` trials, percent.
+pub fn wilson_95(k: u64, n: u64) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 100.0);
+    }
+    let (z, n_f) = (1.959_963_984_540_054_f64, n as f64);
+    let p = k as f64 / n_f;
+    let denom = 1.0 + z * z / n_f;
+    let centre = (p + z * z / (2.0 * n_f)) / denom;
+    let half = z * (p * (1.0 - p) / n_f + z * z / (4.0 * n_f * n_f)).sqrt() / denom;
+    (100.0 * (centre - half).max(0.0), 100.0 * (centre + half).min(1.0))
+}
+
+/// The directory of a row.
+pub fn row_dir(out: &Path, kind: RewardKind) -> PathBuf {
+    out.join(kind.name())
+}
+
+/// Runs (or resumes) `rows` of the plan in `out` with the controller `hpsg` (rows are a
+/// choice of each call: the table always shows every finished row of the plan); `stop`
+/// ends training early with a checkpoint (the next call resumes).
+pub fn run_table1(
+    plan: &Table1Plan,
+    rows: &[RewardKind],
+    out: &Path,
+    hpsg: &Path,
+    stop: Option<Arc<AtomicBool>>,
+) -> Result<Table1, TrainError> {
+    std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
+    let plan_path = out.join("plan.json");
+    if let Ok(text) = std::fs::read(&plan_path) {
+        let old: Table1Plan = serde_json::from_slice(&text)
+            .map_err(|e| TrainError::Parse { path: plan_path.clone(), reason: e.to_string() })?;
+        if old != *plan {
+            return Err(TrainError::Config(format!(
+                "{} holds a Table I run with another plan ({old:?}); use another --out or the same settings",
+                out.display()
+            )));
+        }
+    }
+    std::fs::write(&plan_path, serde_json::to_vec_pretty(plan).unwrap_or_default())
+        .map_err(|e| TrainError::io(&plan_path, e))?;
+    let (base, _, _) = load_checkpoint_for_export(&plan.init)?;
+    for &kind in rows {
+        if stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
+            break;
+        }
+        if finished_eval(out, kind, plan).is_some() {
+            tracing::info!(row = kind.name(), "row finished; reused");
+            continue;
+        }
+        let dir = row_dir(out, kind);
+        let train = dir.join("train");
+        let mut trainer = if train.join("config.json").exists() {
+            Trainer::resume(&train)?
+        } else {
+            let rm = kind.needs_reward_model().then(|| plan.reward_model.clone());
+            let mut cfg = RunConfig::paper_finetune(
+                &base,
+                &format!("table1-{}", kind.name()),
+                kind,
+                plan.steps,
+                plan.init.clone(),
+                rm,
+            );
+            cfg.seed = plan.seed;
+            cfg.checkpoint_every = plan.checkpoint_every;
+            Trainer::create(cfg, &train)?
+        };
+        trainer.progress = true;
+        trainer.stop = stop.clone();
+        let summary = trainer.run(None)?;
+        if summary.steps_done < plan.steps {
+            tracing::warn!(
+                row = kind.name(),
+                steps = summary.steps_done,
+                "stopped before the budget; run again to resume"
+            );
+            break;
+        }
+        let model = dir.join("model.onnx");
+        let contract = policy_contract(&trainer.config().net, trainer.provenance()?);
+        export_to_file(trainer.agent().online(), &contract, &model)?;
+        let eval =
+            eval_with_controller(hpsg, &model, &plan.scenario, plan.episodes, plan.first_seed, &dir.join("eval"))?;
+        write_eval(&eval, &dir.join("eval"))?;
+    }
+    let table = collect(plan, out);
+    write_table(&table, out)?;
+    write_fig4(plan, out)?;
+    Ok(table)
+}
+
+/// The row's evaluation if it is finished for `plan`.
+fn finished_eval(out: &Path, kind: RewardKind, plan: &Table1Plan) -> Option<ControllerEval> {
+    let text = std::fs::read(row_dir(out, kind).join("eval").join("eval.json")).ok()?;
+    let e: ControllerEval = serde_json::from_slice(&text).ok()?;
+    (e.episodes == plan.episodes && e.first_seed == plan.first_seed && e.scenario == plan.scenario).then_some(e)
+}
+
+/// The table of the finished rows.
+pub fn collect(plan: &Table1Plan, out: &Path) -> Table1 {
+    let (mut rows, mut missing) = (Vec::new(), Vec::new());
+    for kind in RewardKind::ALL {
+        match finished_eval(out, kind, plan) {
+            Some(eval) => {
+                let count = |rate: f64, n: u64| (rate * n as f64).round() as u64;
+                let success_ci = wilson_95(count(eval.grasp_success_rate, eval.attempts), eval.attempts);
+                let completion_ci = wilson_95(count(eval.completion_rate, eval.episodes), eval.episodes);
+                let collision_ci = wilson_95(count(eval.collision_rate, eval.attempts), eval.attempts);
+                rows.push(Table1Row {
+                    reward: kind,
+                    eval,
+                    success_ci,
+                    completion_ci,
+                    collision_ci,
+                    paper: paper_row(kind),
+                });
+            }
+            None => missing.push(kind),
+        }
+    }
+    Table1 { plan: plan.clone(), rows, missing }
+}
+
+fn budget_text(plan: &Table1Plan) -> String {
+    format!(
+        "Every row: {} fine-tuning steps from `{}` (seed {}; lr 1e-5, ε 0.1 → 0.01, γ 0.5, β = 0.01 towards the \
+         starting policy), then {} episodes of `{}` (seeds {}..{}) through `hpsg sim`, greedy, judged by the \
+         simulator's ground truth. Intervals: 95 % Wilson, over attempts (success, collision) or episodes (completion).",
+        plan.steps,
+        plan.init.display(),
+        plan.seed,
+        plan.episodes,
+        plan.scenario,
+        plan.first_seed,
+        plan.first_seed + plan.episodes.saturating_sub(1)
+    )
+}
+
+/// Writes `table1.md`, `table1.html` and `table1.json`.
+pub fn write_table(t: &Table1, out: &Path) -> Result<(), TrainError> {
+    let pct = |v: f64| format!("{:.2}", 100.0 * v);
+    let ci = |c: (f64, f64)| format!("{:.1}–{:.1}", c.0, c.1);
+    let mut md = format!("# Table I in the twin\n\n{}\n\n", budget_text(&t.plan));
+    md.push_str("| reward | grasp success % | (95 % CI) | paper | completion % | (95 % CI) | paper | collision % | (95 % CI) | paper | attempts |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    let mut html = format!(
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>Table I</title><style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}}td:first-child,th:first-child{{text-align:left}}.ci{{color:#777;font-size:85%}}</style></head><body><h1>Table I in the twin</h1><p>{}</p><table><tr><th>reward</th><th>grasp success %</th><th>paper</th><th>completion %</th><th>paper</th><th>collision %</th><th>paper</th><th>attempts</th></tr>",
+        budget_text(&t.plan).replace('`', "")
+    );
+    for r in &t.rows {
+        let e = &r.eval;
+        md.push_str(&format!(
+            "| {} | {} | {} | {:.2} | {} | {} | {:.2} | {} | {} | {:.2} | {} |\n",
+            r.reward.paper_name(),
+            pct(e.grasp_success_rate),
+            ci(r.success_ci),
+            r.paper.0,
+            pct(e.completion_rate),
+            ci(r.completion_ci),
+            r.paper.1,
+            pct(e.collision_rate),
+            ci(r.collision_ci),
+            r.paper.2,
+            e.attempts
+        ));
+        html.push_str(&format!(
+            "<tr><td>{}</td><td>{} <span class=ci>({})</span></td><td>{:.2}</td><td>{} <span class=ci>({})</span></td><td>{:.2}</td><td>{} <span class=ci>({})</span></td><td>{:.2}</td><td>{}</td></tr>",
+            r.reward.paper_name(),
+            pct(e.grasp_success_rate),
+            ci(r.success_ci),
+            r.paper.0,
+            pct(e.completion_rate),
+            ci(r.completion_ci),
+            r.paper.1,
+            pct(e.collision_rate),
+            ci(r.collision_ci),
+            r.paper.2,
+            e.attempts
+        ));
+    }
+    if !t.missing.is_empty() {
+        let names: Vec<&str> = t.missing.iter().map(|k| k.paper_name()).collect();
+        let line = format!("Not finished yet: {} (run the same command again to continue).", names.join(", "));
+        md.push_str(&format!("\n{line}\n"));
+        html.push_str(&format!("</table><p>{line}</p>"));
+    } else {
+        html.push_str("</table>");
+    }
+    md.push_str("\nCompletion is the paper's: every object grasped successfully. Fig. 4-style curves: `curves.png`.\n");
+    html.push_str("<p><img src=\"curves.png\" alt=\"success, collision and reward per row against the training step\"></p></body></html>\n");
+    let write =
+        |name: &str, bytes: &[u8]| std::fs::write(out.join(name), bytes).map_err(|e| TrainError::io(out.join(name), e));
+    write("table1.md", md.as_bytes())?;
+    write("table1.html", html.as_bytes())?;
+    write("table1.json", &serde_json::to_vec_pretty(t).unwrap_or_default())
+}
+
+/// Fig. 4 style: grasp success, collision and reward (200-step means) against the
+/// fine-tuning step, one line per row with a training log.
+pub fn write_fig4(plan: &Table1Plan, out: &Path) -> Result<(), TrainError> {
+    let (mut success, mut collision, mut reward) = (Vec::new(), Vec::new(), Vec::new());
+    let mut names = Vec::new();
+    for (i, kind) in RewardKind::ALL.into_iter().enumerate() {
+        let path = row_dir(out, kind).join("train").join("metrics.jsonl");
+        let Ok(text) = std::fs::read_to_string(&path) else { continue };
+        let m: Vec<StepMetrics> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+        if m.is_empty() {
+            continue;
+        }
+        let colour = SERIES[i % SERIES.len()];
+        let series =
+            |f: &dyn Fn(&StepMetrics) -> f64| smooth(&m.iter().map(|s| (s.step, f(s))).collect::<Vec<_>>(), 200);
+        success.push((series(&|s| f64::from(u8::from(s.success))), colour));
+        collision.push((series(&|s| f64::from(u8::from(s.collision))), colour));
+        reward.push((series(&|s| f64::from(s.reward)), colour));
+        names.push(kind.paper_name());
+    }
+    if names.is_empty() {
+        return Ok(());
+    }
+    let legend = names.join(", ");
+    let panels = [
+        Panel {
+            title: format!("grasp success, 200-step mean ({legend})"),
+            range: (0.0, 1.0),
+            lines: success,
+            dots: vec![],
+        },
+        Panel { title: "collision, 200-step mean".into(), range: (0.0, 0.5), lines: collision, dots: vec![] },
+        Panel { title: "reward, 200-step mean".into(), range: (-0.5, 1.0), lines: reward, dots: vec![] },
+    ];
+    write_panels_png(&panels, plan.steps, "fine-tuning step", &out.join("curves.png"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_interval_matches_a_textbook_value() {
+        // Newcombe (1998), Table I, example 81/263: the Wilson score interval 0.2553–0.3662.
+        let (lo, hi) = wilson_95(81, 263);
+        assert!((lo - 25.53).abs() < 0.01 && (hi - 36.62).abs() < 0.01, "{lo} {hi}");
+        assert_eq!(wilson_95(0, 0), (0.0, 100.0));
+        let (lo, hi) = wilson_95(10, 10);
+        assert!(hi > 99.999 && hi <= 100.0 && (lo - 72.25).abs() < 0.01, "{lo} {hi}");
+    }
+}
