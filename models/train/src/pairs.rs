@@ -60,31 +60,30 @@ impl PrefSplit {
         mut heightmap: impl FnMut(StateId) -> Result<Arc<Heightmap>, TrainError>,
     ) -> Result<Self, TrainError> {
         let mut by_key: BTreeMap<(i64, bool), PrefGroup> = BTreeMap::new();
-        let mut inputs: BTreeMap<(i64, bool), Arc<Heightmap>> = BTreeMap::new();
+        let mut inputs: BTreeMap<i64, Arc<Heightmap>> = BTreeMap::new();
         for r in records {
             let key = (r.state.0, r.flipped);
-            if !by_key.contains_key(&key) {
-                let hm = match inputs.get(&(r.state.0, false)) {
-                    Some(h) => Arc::clone(h),
-                    None => {
-                        let h = heightmap(r.state)?;
-                        inputs.insert((r.state.0, false), Arc::clone(&h));
-                        h
-                    }
-                };
-                let hm = if r.flipped { Arc::new(mirrored(&hm)) } else { hm };
-                by_key.insert(
-                    key,
-                    PrefGroup {
+            let g = match by_key.entry(key) {
+                std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::btree_map::Entry::Vacant(slot) => {
+                    let hm = match inputs.get(&r.state.0) {
+                        Some(h) => Arc::clone(h),
+                        None => {
+                            let h = heightmap(r.state)?;
+                            inputs.insert(r.state.0, Arc::clone(&h));
+                            h
+                        }
+                    };
+                    let hm = if r.flipped { Arc::new(mirrored(&hm)) } else { hm };
+                    slot.insert(PrefGroup {
                         state: r.state,
                         flipped: r.flipped,
                         heightmap: hm,
                         actions: Vec::new(),
                         pairs: Vec::new(),
-                    },
-                );
-            }
-            let g = by_key.get_mut(&key).ok_or_else(|| TrainError::Config("pair group vanished".into()))?;
+                    })
+                }
+            };
             let mut index = |a: GraspAction| match g.actions.iter().position(|b| *b == a) {
                 Some(i) => i,
                 None => {

@@ -150,6 +150,19 @@ pub fn run_table1(
             continue;
         }
         let dir = row_dir(out, kind);
+        std::fs::create_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
+        // One process per row: a second `table1` call (e.g. another row in parallel) skips
+        // a row that is in progress instead of resuming the same run directory twice.
+        let lock_path = dir.join("lock");
+        let lock = std::fs::File::create(&lock_path).map_err(|e| TrainError::io(&lock_path, e))?;
+        match lock.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                tracing::warn!(row = kind.name(), "row in progress in another process; skipped");
+                continue;
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(TrainError::io(&lock_path, e)),
+        }
         let train = dir.join("train");
         let mut trainer = if train.join("config.json").exists() {
             Trainer::resume(&train)?
