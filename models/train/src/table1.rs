@@ -263,34 +263,20 @@ pub fn write_table(t: &Table1, out: &Path) -> Result<(), TrainError> {
     );
     for r in &t.rows {
         let e = &r.eval;
-        md.push_str(&format!(
-            "| {} | {} | {} | {:.2} | {} | {} | {:.2} | {} | {} | {:.2} | {} |\n",
-            r.reward.paper_name(),
-            pct(e.grasp_success_rate),
-            ci(r.success_ci),
-            r.paper.0,
-            pct(e.completion_rate),
-            ci(r.completion_ci),
-            r.paper.1,
-            pct(e.collision_rate),
-            ci(r.collision_ci),
-            r.paper.2,
-            e.attempts
-        ));
-        html.push_str(&format!(
-            "<tr><td>{}</td><td>{} <span class=ci>({})</span></td><td>{:.2}</td><td>{} <span class=ci>({})</span></td><td>{:.2}</td><td>{} <span class=ci>({})</span></td><td>{:.2}</td><td>{}</td></tr>",
-            r.reward.paper_name(),
-            pct(e.grasp_success_rate),
-            ci(r.success_ci),
-            r.paper.0,
-            pct(e.completion_rate),
-            ci(r.completion_ci),
-            r.paper.1,
-            pct(e.collision_rate),
-            ci(r.collision_ci),
-            r.paper.2,
-            e.attempts
-        ));
+        // (value, interval) per metric, the paper's figure beside each.
+        let cells = [
+            (pct(e.grasp_success_rate), ci(r.success_ci), r.paper.0),
+            (pct(e.completion_rate), ci(r.completion_ci), r.paper.1),
+            (pct(e.collision_rate), ci(r.collision_ci), r.paper.2),
+        ];
+        md.push_str(&format!("| {} |", r.reward.paper_name()));
+        html.push_str(&format!("<tr><td>{}</td>", r.reward.paper_name()));
+        for (value, interval, paper) in &cells {
+            md.push_str(&format!(" {value} | {interval} | {paper:.2} |"));
+            html.push_str(&format!("<td>{value} <span class=ci>({interval})</span></td><td>{paper:.2}</td>"));
+        }
+        md.push_str(&format!(" {} |\n", e.attempts));
+        html.push_str(&format!("<td>{}</td></tr>", e.attempts));
     }
     if !t.missing.is_empty() {
         let names: Vec<&str> = t.missing.iter().map(|k| k.paper_name()).collect();

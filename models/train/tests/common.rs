@@ -3,10 +3,12 @@
 
 #![allow(dead_code)]
 
+use hpsg_calib::heightmap::Heightmap;
 use hpsg_train::dqn::Geometry;
 use hpsg_train::env::EpisodeRules;
-use hpsg_train::run::{EnvSpec, RunConfig};
+use hpsg_train::run::{EnvSpec, RunConfig, StepMetrics};
 use hpsg_train::schedule::{CosineWarmRestarts, EpsilonSchedule};
+use rand::Rng;
 
 pub fn tiny_config(steps: u64, seed: u64) -> RunConfig {
     let mut cfg = RunConfig::paper("tiny", hpsg_train::reward::RewardKind::Binary, steps, seed);
@@ -25,4 +27,29 @@ pub fn tiny_config(steps: u64, seed: u64) -> RunConfig {
     cfg.eval_every = 6;
     cfg.eval_episodes = 2;
     cfg
+}
+
+/// Every line of a run's `metrics.jsonl`.
+pub fn metrics(dir: &std::path::Path) -> Vec<StepMetrics> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// A heightmap with `blocks` red square blocks of side `side` cells, all cells valid.
+pub fn block_scene(rng: &mut impl Rng, size: usize, blocks: usize, side: usize) -> Heightmap {
+    let mut hm = Heightmap::new(size);
+    hm.valid.fill(true);
+    for _ in 0..blocks {
+        let (r, c, h) = (rng.gen_range(0..size - side), rng.gen_range(0..size - side), rng.gen_range(0.01..0.05));
+        for y in r..r + side {
+            for x in c..c + side {
+                hm.height[y * size + x] = h;
+                hm.color[3 * (y * size + x)..3 * (y * size + x) + 3].copy_from_slice(&[200, 40, 40]);
+            }
+        }
+    }
+    hm
 }

@@ -1,6 +1,8 @@
 //! Learning on crops around the executed action is learning on the full image: for a net
 //! without batch norm, the loss, the prediction and the updated weights agree.
 
+mod common;
+
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_models::select::GraspAction;
 use hpsg_train::dqn::{Agent, DqnConfig, Geometry};
@@ -9,18 +11,7 @@ use hpsg_train::replay::{ReplayBuffer, Transition};
 use rand::{Rng, SeedableRng};
 
 fn scene(rng: &mut impl Rng, size: usize) -> Heightmap {
-    let mut hm = Heightmap::new(size);
-    hm.valid.fill(true);
-    for _ in 0..6 {
-        let (r, c, h) = (rng.gen_range(0..size - 8), rng.gen_range(0..size - 8), rng.gen_range(0.01..0.05));
-        for y in r..r + 8 {
-            for x in c..c + 8 {
-                hm.height[y * size + x] = h;
-                hm.color[3 * (y * size + x)..3 * (y * size + x) + 3].copy_from_slice(&[200, 40, 40]);
-            }
-        }
-    }
-    hm
+    common::block_scene(rng, size, 6, 8)
 }
 
 #[test]

@@ -8,6 +8,7 @@ mod common;
 
 use std::path::Path;
 
+use common::metrics;
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_models::contract::{ModelKind, RewardType};
 use hpsg_models::onnx::{decode, validate_model};
@@ -20,7 +21,7 @@ use hpsg_train::replay::{ReplayBuffer, Transition};
 use hpsg_train::reward::RewardKind;
 use hpsg_train::reward_model::{RewardModelTrainer, RmConfig, reward_provenance};
 use hpsg_train::rm_reward::RewardModel;
-use hpsg_train::run::{RunConfig, StepMetrics, Trainer, load_checkpoint_for_export, load_net};
+use hpsg_train::run::{RunConfig, Trainer, load_checkpoint_for_export, load_net};
 use hpsg_train::schedule::CosineWarmRestarts;
 use hpsg_train::synthetic_prefs::synthetic_splits;
 use rand::{Rng, SeedableRng};
@@ -94,17 +95,7 @@ fn reward_model_learns_the_synthetic_oracle_and_exports_what_it_learned() {
 }
 
 fn scene(rng: &mut impl Rng, size: usize) -> Heightmap {
-    let mut hm = Heightmap::new(size);
-    hm.valid.fill(true);
-    for _ in 0..5 {
-        let (r, c, h) = (rng.gen_range(0..size - 12), rng.gen_range(0..size - 12), rng.gen_range(0.01..0.05));
-        for y in r..r + 12 {
-            for x in c..c + 12 {
-                hm.height[y * size + x] = h;
-                hm.color[3 * (y * size + x)..3 * (y * size + x) + 3].copy_from_slice(&[200, 40, 40]);
-            }
-        }
-    }
+    let mut hm = common::block_scene(rng, size, 5, 12);
     // A few cells without depth: masked in π's softmax as in the post-processing.
     for i in (0..size * size).step_by(997) {
         hm.valid[i] = false;
@@ -167,14 +158,6 @@ fn finetune_loss_is_eq_4_computed_independently() {
     let r = f64::from(stats.log_ratio.unwrap());
     assert!((r - ratio).abs() < 1e-3, "log ratio {r} vs {ratio}");
     assert!(ratio.abs() > 1e-3, "the two policies differ, so the regulariser is not trivially zero");
-}
-
-fn metrics(dir: &Path) -> Vec<StepMetrics> {
-    std::fs::read_to_string(dir.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
 }
 
 #[test]

@@ -3,16 +3,9 @@
 
 mod common;
 
+use common::metrics;
 use hpsg_train::net::flat_params;
 use hpsg_train::run::{StepMetrics, Trainer, load_net};
-
-fn metrics(dir: &std::path::Path) -> Vec<StepMetrics> {
-    std::fs::read_to_string(dir.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
-}
 
 #[test]
 fn short_run_logs_finite_losses_and_writes_its_files() {
