@@ -153,8 +153,19 @@ pub mod keys {
 pub enum ModelKind {
     /// A Q network: Q(s, a) for every pixel and yaw (pre-training and fine-tuning stages).
     Policy,
-    /// A reward model r(s, a) trained on human preferences (reward-modelling stage).
+    /// A reward model r(s, a) trained on human preferences (reward-modelling stage). Its
+    /// output is a logit per cell and rotation, centred on its training candidates; the
+    /// reward it gives is [`reward_of_logit`].
     Reward,
+}
+
+/// The reward of a reward model's logit: `2 σ(logit)`, in (0, 2). Bradley–Terry training
+/// fixes only differences of logits; the exporter centres them (mean 0 over the training
+/// candidates), and the factor 2 gives the average candidate the reward 1, the binary
+/// reward of a success, so a policy pre-trained on binary rewards keeps the scale of its Q
+/// values when it is fine-tuned on a reward model's rewards.
+pub fn reward_of_logit(logit: f32) -> f32 {
+    2.0 / (1.0 + (-logit).exp())
 }
 
 impl ModelKind {

@@ -18,7 +18,7 @@ pub enum ModelCmd {
     /// Print a model's contract as JSON; exit 3 if the model breaks it.
     Inspect { file: PathBuf },
     /// Run a model on one RGB-D frame and write the heightmap with its 8 maps and the best
-    /// grasp: Q maps of a policy, or reward maps (σ of the logits) of a reward model.
+    /// grasp: Q maps of a policy, or reward maps (2σ of the logits) of a reward model.
     Run(RunArgs),
     /// Per-stage latency (pre, ORT, post, argmax; median and p99) on a synthetic blocks heightmap.
     Bench(BenchArgs),
@@ -108,7 +108,7 @@ fn run_on_frame(a: RunArgs) -> anyhow::Result<()> {
     let mut p = load(&a.file, a.threads)?;
     let times = p.infer_timed(&hm).context("running the model")?;
     let kind = p.contract().kind;
-    // A reward model's maps are logits; its rewards are σ(logit) (hpsg-train's reward model).
+    // A reward model's maps are logits; its rewards are the contract's reward_of_logit.
     let mut rewards;
     let q = match kind {
         ModelKind::Policy => p.qmaps(),
@@ -116,7 +116,7 @@ fn run_on_frame(a: RunArgs) -> anyhow::Result<()> {
             rewards = p.qmaps().clone();
             for v in rewards.as_mut_slice() {
                 if v.is_finite() {
-                    *v = 1.0 / (1.0 + (-*v).exp());
+                    *v = hpsg_models::contract::reward_of_logit(*v);
                 }
             }
             &rewards
@@ -133,7 +133,7 @@ fn run_on_frame(a: RunArgs) -> anyhow::Result<()> {
         serde_json::json!({
             "out": a.out,
             "kind": kind.as_str(),
-            "maps": match kind { ModelKind::Policy => "Q values", ModelKind::Reward => "rewards σ(logit)" },
+            "maps": match kind { ModelKind::Policy => "Q values", ModelKind::Reward => "rewards 2σ(logit)" },
             "best": best,
             "candidates": others,
             "ms": { "pre": times.pre.as_secs_f64() * 1e3, "ort": times.ort.as_secs_f64() * 1e3, "post": times.post.as_secs_f64() * 1e3 },

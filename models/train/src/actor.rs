@@ -227,7 +227,7 @@ impl Actor<'_> {
                 learn: LearnTimes::default(),
                 done_at_s: 0.0,
                 rm_score: scored.model_score,
-                log_ratio: None,
+                kl: None,
             };
             let transition = Transition {
                 state: hm.clone(),

@@ -236,7 +236,7 @@ mod tests {
                 learn: Default::default(),
                 done_at_s: i as f64,
                 rm_score: None,
-                log_ratio: None,
+                kl: None,
             })
             .collect()
     }

@@ -37,6 +37,7 @@ pub use crate::crop::LearnWindow;
 use crate::crop::{ActionImages, forward_values};
 use crate::engine::{OnnxTemplate, OrtQ, PolicySnapshot, training_contract};
 use crate::error::TrainError;
+pub use crate::kl::KlEstimate;
 use crate::kl::KlRegulariser;
 use crate::net::{QNet, QNetConfig};
 use crate::replay::{ReplayBuffer, Transition};
@@ -85,6 +86,9 @@ pub struct DqnConfig {
     /// yaw-specific softmax normalises over every cell of the executed rotation.
     #[serde(default)]
     pub kl_beta: f32,
+    /// How the regulariser is computed (see [`KlEstimate`]).
+    #[serde(default)]
+    pub kl_estimate: KlEstimate,
 }
 
 impl DqnConfig {
@@ -104,6 +108,7 @@ impl Default for DqnConfig {
             learn_crop: false,
             adam_epsilon: 1e-8,
             kl_beta: 0.0,
+            kl_estimate: KlEstimate::default(),
             explore_min_cells: ExplorationRule::PAPER.min_cells,
             explore_min_yaw_deg: ExplorationRule::PAPER.min_yaw_deg,
         }
@@ -119,9 +124,9 @@ pub struct LearnStats {
     pub mean_q: f32,
     /// Mean TD target.
     pub mean_target: f32,
-    /// Mean `log(π_θ(a|s) / π_θ̂(a|s))` of the minibatch (fine-tuning only): the
-    /// regulariser is `kl_beta` times this, and the loss above includes it.
-    pub log_ratio: Option<f32>,
+    /// The regulariser's mean over the minibatch before `kl_beta` (fine-tuning only; see
+    /// [`crate::kl::KlEstimate`]); the loss above includes `kl_beta` times it.
+    pub kl: Option<f32>,
 }
 
 /// Wall time of the parts of one learning step, seconds.
@@ -212,7 +217,7 @@ impl Agent {
         if self.cfg.kl_beta <= 0.0 {
             return Err(TrainError::Config("a reference policy was given, but the regulariser's beta is 0".into()));
         }
-        self.kl = Some(KlRegulariser::new(reference, self.images.postprocessor())?);
+        self.kl = Some(KlRegulariser::new(reference, self.images.postprocessor(), self.cfg.kl_estimate)?);
         Ok(())
     }
 
@@ -322,11 +327,11 @@ impl Agent {
         let y = Tensor::<1>::from_data(TensorData::new(targets.clone(), [b]), &self.train_device);
         let (out, q) = forward_values(&self.online, x, w);
         let mut loss = huber(q.clone() - y, self.cfg.huber_delta).mean();
-        let mut log_ratio = None;
+        let mut regulariser = None;
         if let Some(kl) = &mut self.kl {
             let (term, mean) = kl.term(out, &batch, self.images.placed(), &self.train_device)?;
             loss = loss + term * self.cfg.kl_beta;
-            log_ratio = Some(mean);
+            regulariser = Some(mean);
         }
         let loss_value = to_vec(loss.clone())?.first().copied().unwrap_or(f32::NAN);
         let mean_q = to_vec(q.detach())?.iter().sum::<f32>() / b as f32;
@@ -339,8 +344,12 @@ impl Agent {
         if self.learn_steps.is_multiple_of(self.cfg.target_update) {
             self.sync_target()?;
         }
-        let stats =
-            LearnStats { loss: loss_value, mean_q, mean_target: targets.iter().sum::<f32>() / b as f32, log_ratio };
+        let stats = LearnStats {
+            loss: loss_value,
+            mean_q,
+            mean_target: targets.iter().sum::<f32>() / b as f32,
+            kl: regulariser,
+        };
         let times = LearnTimes {
             target_s: (t1 - t0).as_secs_f64() + t3.elapsed().as_secs_f64(),
             forward_backward_s: (t2 - t1).as_secs_f64(),

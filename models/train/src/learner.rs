@@ -83,7 +83,7 @@ impl Learner<'_> {
                         let idx = self.replay.sample_indices(self.cfg.dqn.batch_size, &mut rng);
                         let (stats, times) = self.agent.learn(self.replay, &idx, line.lr)?;
                         line.loss = Some(stats.loss);
-                        line.log_ratio = stats.log_ratio;
+                        line.kl = stats.kl;
                         line.learn = times;
                         line.learn_s = times.target_s + times.forward_backward_s + times.optimiser_s;
                         recent_loss = Some(stats.loss);

@@ -5,10 +5,15 @@
 //! The network's output is a logit per cell and rotation: Bradley–Terry training
 //! (`crate::reward_model`) fixes differences of logits only, so the exporter shifts the
 //! head's bias to make the mean logit over the training candidates zero. The score a reward
-//! uses is `r(s, a) = σ(logit)`, in (0, 1): one half for an average candidate, towards 1
-//! for the preferred ones. That keeps WSR on the scale of the binary reward the policy was
-//! pre-trained with (a success is worth at most 1) and never negative, which Eq. 3 needs:
-//! with a raw, shift-free logit a preferred success could be worth less than a failure.
+//! uses is `r(s, a) = 2 σ(logit)` ([`hpsg_models::contract::reward_of_logit`]), in (0, 2):
+//! 1 for an average candidate, towards 2 for the preferred ones, never negative, which
+//! Eq. 3 needs (with a raw logit a preferred success could be worth less than a failure).
+//!
+//! Why 1 and not σ's one half: the policy was pre-trained on the binary reward, so its Q
+//! values are on the scale of "a success is worth 1". Session 7's first WSR run scored with
+//! σ (successes worth 0.58 on average) and its training success fell from 93 % to 72 % in
+//! 1,000 steps: every action it tried was revalued down while the ones it had not tried
+//! kept their pre-trained values, so the argmax kept moving to untried cells.
 //!
 //! | reward | success | failure |
 //! | --- | --- | --- |
@@ -27,10 +32,7 @@ use hpsg_models::select::GraspAction;
 use crate::error::TrainError;
 use crate::reward::{GraspOutcome, Reward, Scored};
 
-/// `σ(logit)`: the reward of a logit of the reward model.
-pub fn score_of_logit(logit: f32) -> f32 {
-    1.0 / (1.0 + (-logit).exp())
-}
+pub use hpsg_models::contract::reward_of_logit as score_of_logit;
 
 /// A reward model in ONNX Runtime (one intra-op thread).
 pub struct RewardModel {
@@ -61,7 +63,7 @@ impl RewardModel {
         Ok(self.pipeline.infer(hm)?)
     }
 
-    /// `r(s, a) = σ(logit)` of `action` in `hm`. A masked or non-finite value is an error:
+    /// `r(s, a) = 2 σ(logit)` of `action` in `hm`. A masked or non-finite value is an error:
     /// the policy never acts on a masked cell, so it means the model and the state disagree.
     pub fn score(&mut self, hm: &Heightmap, action: &GraspAction) -> Result<f32, TrainError> {
         let maps = self.logit_maps(hm)?;
@@ -118,9 +120,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn score_is_a_sigmoid() {
-        assert_eq!(score_of_logit(0.0), 0.5);
-        assert!((score_of_logit(2.0) - 0.880_797).abs() < 1e-6);
-        assert!((score_of_logit(-2.0) + score_of_logit(2.0) - 1.0).abs() < 1e-6);
+    fn score_is_twice_a_sigmoid() {
+        assert_eq!(score_of_logit(0.0), 1.0);
+        assert!((score_of_logit(2.0) - 2.0 * 0.880_797).abs() < 1e-6);
+        assert!((score_of_logit(-2.0) + score_of_logit(2.0) - 2.0).abs() < 1e-6);
     }
 }

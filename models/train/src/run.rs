@@ -180,7 +180,8 @@ impl RunConfig {
     /// The paper's fine-tuning settings (section III-D) on top of a pre-training config
     /// `base` (its net, geometry, environment and rules): `steps` more steps with `reward`
     /// from `init_checkpoint`, lr fixed at 1e-5, ε linear 0.1 → 0.01 over the run, γ 0.5,
-    /// the regulariser with β = 0.01 on full images.
+    /// the regulariser with β = 0.01 on full images (its exact form; set
+    /// `dqn.kl_estimate` for Eq. 4's sampled one).
     pub fn paper_finetune(
         base: &RunConfig,
         run_id: &str,
@@ -286,9 +287,9 @@ pub struct StepMetrics {
     /// The reward model's score `r(s, a)` of the executed grasp (rm-only and wsr runs).
     #[serde(default)]
     pub rm_score: Option<f32>,
-    /// The fine-tuning regulariser's mean `log(π_θ/π_θ̂)` of the learning step.
+    /// The fine-tuning regulariser of the learning step, before β (`crate::kl::KlEstimate`).
     #[serde(default)]
-    pub log_ratio: Option<f32>,
+    pub kl: Option<f32>,
 }
 
 /// Wall time of the parts of one env step, seconds.

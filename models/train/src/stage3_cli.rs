@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
+use hpsg_train::kl::KlEstimate;
 use hpsg_train::reward::RewardKind;
 use hpsg_train::reward_model::RmConfig;
 use hpsg_train::rm_run::{RmRunConfig, run_reward_model};
@@ -63,6 +64,9 @@ pub struct FinetuneArgs {
     seed: u64,
     #[arg(long, default_value_t = 250)]
     checkpoint_every: u64,
+    /// The regulariser: the exact KL over the executed yaw, or Eq. 4's sampled log ratio.
+    #[arg(long, value_enum, default_value_t = KlEstimate::Exact)]
+    kl: KlEstimate,
     /// Env steps between greedy evaluations (0: never).
     #[arg(long, default_value_t = 0)]
     eval_every: u64,
@@ -94,6 +98,9 @@ pub struct Table1Args {
     seed: u64,
     #[arg(long, default_value_t = 250)]
     checkpoint_every: u64,
+    /// The regulariser: the exact KL over the executed yaw, or Eq. 4's sampled log ratio.
+    #[arg(long, value_enum, default_value_t = KlEstimate::Exact)]
+    kl: KlEstimate,
     /// Evaluation episodes per row.
     #[arg(long, default_value_t = 300)]
     episodes: u64,
@@ -161,6 +168,7 @@ pub fn run_finetune(a: FinetuneArgs) -> Result<()> {
         let mut cfg = RunConfig::paper_finetune(&base, &id, a.reward, a.steps, init, rm);
         cfg.seed = a.seed;
         cfg.checkpoint_every = a.checkpoint_every;
+        cfg.dqn.kl_estimate = a.kl;
         cfg.eval_every = a.eval_every;
         cfg.eval_episodes = a.eval_episodes;
         Trainer::create(cfg, &a.out).with_context(|| format!("creating run {}", a.out.display()))?
@@ -182,6 +190,7 @@ pub fn run_table1(a: Table1Args) -> Result<()> {
         episodes: a.episodes,
         first_seed: a.eval_seed,
         scenario: a.scenario,
+        kl: a.kl,
     };
     let rows = if a.rows.is_empty() { RewardKind::ALL.to_vec() } else { a.rows };
     println!("{}", serde_json::to_string_pretty(&plan)?);

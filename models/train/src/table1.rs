@@ -68,6 +68,8 @@ pub struct Table1Plan {
     pub first_seed: u64,
     /// Evaluation scenario.
     pub scenario: String,
+    /// The regulariser's form.
+    pub kl: crate::kl::KlEstimate,
 }
 
 /// One row of the table.
@@ -178,6 +180,7 @@ pub fn run_table1(
             );
             cfg.seed = plan.seed;
             cfg.checkpoint_every = plan.checkpoint_every;
+            cfg.dqn.kl_estimate = plan.kl;
             Trainer::create(cfg, &train)?
         };
         trainer.progress = true;
@@ -239,11 +242,12 @@ pub fn collect(plan: &Table1Plan, out: &Path) -> Table1 {
 fn budget_text(plan: &Table1Plan) -> String {
     format!(
         "Every row: {} fine-tuning steps from `{}` (seed {}; lr 1e-5, ε 0.1 → 0.01, γ 0.5, β = 0.01 towards the \
-         starting policy), then {} episodes of `{}` (seeds {}..{}) through `hpsg sim`, greedy, judged by the \
+         starting policy, regulariser {:?}; reward-model rewards 2σ(logit)), then {} episodes of `{}` (seeds {}..{}) through `hpsg sim`, greedy, judged by the \
          simulator's ground truth. Intervals: 95 % Wilson, over attempts (success, collision) or episodes (completion).",
         plan.steps,
         plan.init.display(),
         plan.seed,
+        plan.kl,
         plan.episodes,
         plan.scenario,
         plan.first_seed,

@@ -15,7 +15,7 @@ use hpsg_models::onnx::{decode, validate_model};
 use hpsg_models::select::{GraspAction, argmax};
 use hpsg_train::dqn::{Agent, DqnConfig, Geometry};
 use hpsg_train::engine::OrtQ;
-use hpsg_train::kl::{finetune_loss, log_softmax_at};
+use hpsg_train::kl::{KlEstimate, finetune_loss, log_softmax_all, log_softmax_at};
 use hpsg_train::net::{QNetConfig, flat_params};
 use hpsg_train::replay::{ReplayBuffer, Transition};
 use hpsg_train::reward::RewardKind;
@@ -106,7 +106,13 @@ fn scene(rng: &mut impl Rng, size: usize) -> Heightmap {
 #[test]
 fn finetune_loss_is_eq_4_computed_independently() {
     let net = QNetConfig { base_width: 2, output_stride: 8, trunk_depth: 2, batch_norm: false };
-    let cfg = DqnConfig { learn_crop: false, kl_beta: 0.01, ..DqnConfig::default() };
+    for estimate in [KlEstimate::Sample, KlEstimate::Exact] {
+        check_finetune_loss(&net, estimate);
+    }
+}
+
+fn check_finetune_loss(net: &QNetConfig, estimate: KlEstimate) {
+    let cfg = DqnConfig { learn_crop: false, kl_beta: 0.01, kl_estimate: estimate, ..DqnConfig::default() };
     let mut agent = Agent::new(net.clone(), cfg.clone(), Geometry::CELL, 5).unwrap();
     let reference_net = net.init(9, &burn::tensor::Device::flex()).unwrap();
     let reference = agent.snapshot_of(&reference_net, 0).unwrap();
@@ -146,18 +152,40 @@ fn finetune_loss_is_eq_4_computed_independently() {
         let y = f64::from(t.reward) + future;
         let maps = online.q_maps(&t.state).unwrap();
         let q = f64::from(maps.get(a.rotation, a.row, a.col).unwrap());
-        let log_pi = log_softmax_at(maps.rotation(a.rotation), a.row * 224 + a.col).unwrap();
-        let log_ref =
-            log_softmax_at(frozen.q_maps(&t.state).unwrap().rotation(a.rotation), a.row * 224 + a.col).unwrap();
+        let frozen_maps = frozen.q_maps(&t.state).unwrap();
+        let (log_pi, log_ref) = match estimate {
+            // Eq. 4 as printed: the log ratio at the replayed action.
+            KlEstimate::Sample => (
+                log_softmax_at(maps.rotation(a.rotation), a.row * 224 + a.col).unwrap(),
+                log_softmax_at(frozen_maps.rotation(a.rotation), a.row * 224 + a.col).unwrap(),
+            ),
+            // The KL over the executed yaw's valid cells, Σ π (log π − log π̂), in place
+            // of the log ratio.
+            KlEstimate::Exact => {
+                let lp = log_softmax_all(maps.rotation(a.rotation));
+                let lr = log_softmax_all(frozen_maps.rotation(a.rotation));
+                let kl: f64 = lp
+                    .iter()
+                    .zip(&lr)
+                    .zip(&t.state.valid)
+                    .filter(|(_, v)| **v)
+                    .map(|((p, r), _)| f64::from(*p).exp() * f64::from(p - r))
+                    .sum();
+                (kl, 0.0)
+            }
+        };
         expected += finetune_loss(q, y, log_pi, log_ref, f64::from(cfg.kl_beta), f64::from(cfg.huber_delta)) / 4.0;
         ratio += (log_pi - log_ref) / 4.0;
     }
     let (stats, _) = agent.learn(&replay, &[0, 1, 2, 3], 1e-3).unwrap();
     let got = f64::from(stats.loss);
-    assert!((got - expected).abs() < 1e-4 * expected.abs().max(1.0), "loss {got} vs Eq. 4 {expected}");
-    let r = f64::from(stats.log_ratio.unwrap());
-    assert!((r - ratio).abs() < 1e-3, "log ratio {r} vs {ratio}");
+    assert!((got - expected).abs() < 1e-4 * expected.abs().max(1.0), "{estimate:?}: loss {got} vs Eq. 4 {expected}");
+    let r = f64::from(stats.kl.unwrap());
+    assert!((r - ratio).abs() < 1e-3, "{estimate:?}: regulariser {r} vs {ratio}");
     assert!(ratio.abs() > 1e-3, "the two policies differ, so the regulariser is not trivially zero");
+    if estimate == KlEstimate::Exact {
+        assert!(ratio > 0.0, "a KL divergence is positive: {ratio}");
+    }
 }
 
 #[test]
@@ -193,21 +221,16 @@ fn wsr_and_rm_only_fine_tune_a_pretrained_policy_and_resume_exactly() {
     let (ma, mb) = (metrics(&a), metrics(&b));
     assert_eq!(ma.len(), 6);
     for (x, y) in ma.iter().zip(&mb) {
-        assert_eq!(
-            (x.reward, x.rm_score, x.loss, x.log_ratio),
-            (y.reward, y.rm_score, y.loss, y.log_ratio),
-            "step {}",
-            x.step
-        );
+        assert_eq!((x.reward, x.rm_score, x.loss, x.kl), (y.reward, y.rm_score, y.loss, y.kl), "step {}", x.step);
     }
     for m in &ma {
         let score = m.rm_score.expect("every WSR step is scored by the reward model");
-        assert!(score > 0.0 && score < 1.0);
+        assert!(score > 0.0 && score < 2.0);
         assert_eq!(m.reward, if m.success { score } else { 0.0 }, "step {}: WSR gates the score by success", m.step);
         assert!(m.epsilon <= 0.1 + 1e-12 && m.epsilon >= 0.01 - 1e-12);
         assert_eq!(m.lr, 1e-5);
         if m.loss.is_some() {
-            assert!(m.log_ratio.is_some(), "step {}: the regulariser is part of every learning step", m.step);
+            assert!(m.kl.is_some(), "step {}: the regulariser is part of every learning step", m.step);
         }
     }
     let dev = burn::tensor::Device::flex();
