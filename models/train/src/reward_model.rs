@@ -21,7 +21,7 @@
 //!
 //! **Centring.** Bradley–Terry fixes differences of logits only. After training, the head's
 //! bias is shifted so that the mean logit over the training candidates is zero; the
-//! rewards of [`crate::rm_reward`] read `σ(logit)`. Pairwise accuracy is unchanged by it.
+//! rewards of [`crate::rm_reward`] read `2σ(logit)`. Pairwise accuracy is unchanged by it.
 //!
 //! **Resume** is per epoch: each finished epoch writes `checkpoints/epoch-N/` (net, Adam,
 //! the report so far), and `--resume` continues with the next epoch, whose shuffle depends

@@ -8,7 +8,7 @@
 //!                          labels' own agreement, the ONNX Runtime check of the export
 //!   curves.png             batch loss and accuracy per step, validation accuracy per epoch
 //!   reward-model.onnx      the centred model, contract kind `reward`
-//!   reward-maps/*.png      σ(logit) maps of validation states, the ranked candidates drawn
+//!   reward-maps/*.png      2σ(logit) maps of validation states, the ranked candidates drawn
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -54,7 +54,7 @@ pub struct RmRun {
     pub report: RmReport,
     /// The exported model.
     pub model: PathBuf,
-    /// Validation accuracy of the exported model in ONNX Runtime (σ of the logit maps, read
+    /// Validation accuracy of the exported model in ONNX Runtime (its logit maps, read
     /// at the candidates), beside the burn figure of the last epoch.
     pub ort_val: PairScore,
 }
@@ -311,7 +311,7 @@ fn write_report(out: &Path, report: &RmReport, ort_val: &PairScore, data: &PrefD
         }
     }
     md.push_str(&format!(
-        "\nLogits centred by {:+.3} (mean training logit → 0); rewards read σ(logit). Curves: `curves.png`; \
+        "\nLogits centred by {:+.3} (mean training logit → 0); rewards read 2σ(logit). Curves: `curves.png`; \
          reward maps of validation states: `reward-maps/`. Export: `{}` ({} validation records in all).\n",
         report.centre_shift.unwrap_or(0.0),
         RM_FILE,

@@ -21,7 +21,8 @@
 //!
 //! A row is finished when its `eval/eval.json` exists for the plan's episodes and seeds; a
 //! re-run skips finished rows, resumes an interrupted training from its latest checkpoint,
-//! and re-exports and re-evaluates a trained row whose evaluation is missing.
+//! and re-exports and re-evaluates a trained row whose evaluation is missing (an
+//! interrupted evaluation starts again from its first episode).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -198,7 +199,17 @@ pub fn run_table1(
         let contract = policy_contract(&trainer.config().net, trainer.provenance()?);
         export_to_file(trainer.agent().online(), &contract, &model)?;
         let eval =
-            eval_with_controller(hpsg, &model, &plan.scenario, plan.episodes, plan.first_seed, &dir.join("eval"))?;
+            match eval_with_controller(hpsg, &model, &plan.scenario, plan.episodes, plan.first_seed, &dir.join("eval"))
+            {
+                Ok(e) => e,
+                // Ctrl-C reaches the controller too: it ends its attempt and writes its report;
+                // the row is trained and the next call evaluates it again from the start.
+                Err(_) if stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) => {
+                    tracing::warn!(row = kind.name(), "evaluation interrupted; run again to evaluate this row");
+                    break;
+                }
+                Err(e) => return Err(e),
+            };
         write_eval(&eval, &dir.join("eval"))?;
     }
     let table = collect(plan, out);
