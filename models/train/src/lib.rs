@@ -40,6 +40,7 @@ pub mod engine;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod eval_chunks;
 pub mod export;
 pub mod kl;
 pub mod learner;

@@ -6,7 +6,8 @@
 //!   plan.json                      the budget and settings (resume refuses a different plan)
 //!   <row>/train/                   the fine-tuning run (crate::run), resumable
 //!   <row>/model.onnx               its export after the last step
-//!   <row>/eval/eval.json eval.md   `hpsg sim` over the held-out seeds (crate::eval)
+//!   <row>/eval/eval.json eval.md   `hpsg sim` over the held-out seeds, merged from
+//!   <row>/eval/chunks/seeds-A-B/   chunks of 25 episodes (crate::eval_chunks)
 //!   table1.md table1.html table1.json   ours beside the paper's, with 95 % intervals
 //!   curves.png                     Fig. 4 style: success, collision, reward per row vs step
 //! ```
@@ -21,8 +22,9 @@
 //!
 //! A row is finished when its `eval/eval.json` exists for the plan's episodes and seeds; a
 //! re-run skips finished rows, resumes an interrupted training from its latest checkpoint,
-//! and re-exports and re-evaluates a trained row whose evaluation is missing (an
-//! interrupted evaluation starts again from its first episode).
+//! and re-exports and re-evaluates a trained row whose evaluation is missing (in chunks of
+//! [`EVAL_CHUNK`] episodes, `crate::eval_chunks`: an interrupted evaluation goes on from
+//! its first unfinished chunk, and a chunk of another model's hash is run again).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -32,7 +34,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::curves::{Panel, SERIES, smooth, write_panels_png};
 use crate::error::TrainError;
-use crate::eval::{ControllerEval, eval_with_controller, write_eval};
+use crate::eval::{ControllerEval, write_eval};
+use crate::eval_chunks::eval_in_chunks;
+
+/// Episodes per `hpsg sim` call of a row's evaluation (`crate::eval_chunks`): an
+/// interrupted evaluation loses at most this many.
+pub const EVAL_CHUNK: u64 = 25;
 use crate::export::{export_to_file, policy_contract};
 use crate::reward::RewardKind;
 use crate::run::{RunConfig, StepMetrics, Trainer, load_checkpoint_for_export};
@@ -198,18 +205,18 @@ pub fn run_table1(
         let model = dir.join("model.onnx");
         let contract = policy_contract(&trainer.config().net, trainer.provenance()?);
         export_to_file(trainer.agent().online(), &contract, &model)?;
-        let eval =
-            match eval_with_controller(hpsg, &model, &plan.scenario, plan.episodes, plan.first_seed, &dir.join("eval"))
-            {
-                Ok(e) => e,
-                // Ctrl-C reaches the controller too: it ends its attempt and writes its report;
-                // the row is trained and the next call evaluates it again from the start.
-                Err(_) if stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) => {
-                    tracing::warn!(row = kind.name(), "evaluation interrupted; run again to evaluate this row");
-                    break;
-                }
-                Err(e) => return Err(e),
-            };
+        let chunked =
+            eval_in_chunks(hpsg, &model, &plan.scenario, plan.episodes, plan.first_seed, EVAL_CHUNK, &dir.join("eval"));
+        let eval = match chunked {
+            Ok(e) => e,
+            // Ctrl-C reaches the controller too: it ends its attempt and writes its report;
+            // the row is trained, and the next call goes on from the first unfinished chunk.
+            Err(_) if stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) => {
+                tracing::warn!(row = kind.name(), "evaluation interrupted; run again to evaluate this row");
+                break;
+            }
+            Err(e) => return Err(e),
+        };
         write_eval(&eval, &dir.join("eval"))?;
     }
     let table = collect(plan, out);

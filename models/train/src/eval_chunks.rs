@@ -1,0 +1,198 @@
+//! A long controller evaluation in resumable chunks: `episodes` episodes from `first_seed`
+//! run as consecutive `hpsg sim` calls of `chunk` episodes each (chunk `k` covers seeds
+//! `first_seed + k·chunk ..`), each written to `chunks/seeds-A-B/` as it finishes, then
+//! merged. A call that finds a chunk's `eval.json` reuses it, so an evaluation interrupted
+//! (a session's end, Ctrl-C, a crash) loses at most the chunk in progress. Episodes are
+//! seeded, so the chunks give exactly the episodes of one long run.
+//!
+//! **Merging** works on counts, never on averaged rates: successes, collisions and
+//! completed or cleared episodes are recovered from each chunk's rates and its attempts or
+//! episodes (exact: every rate is a count over an integer), summed, and divided again; the
+//! per-episode means are weighted by episodes; faults and the other counters are summed.
+
+use std::path::{Path, PathBuf};
+
+use crate::error::TrainError;
+use crate::eval::{ControllerEval, eval_with_controller, write_eval};
+
+/// The folder of a chunk.
+fn chunk_dir(out: &Path, first: u64, n: u64) -> PathBuf {
+    out.join("chunks").join(format!("seeds-{first}-{}", first + n - 1))
+}
+
+/// Runs (or reuses) every chunk and returns the merged evaluation.
+pub fn eval_in_chunks(
+    hpsg: &Path,
+    model: &Path,
+    scenario: &str,
+    episodes: u64,
+    first_seed: u64,
+    chunk: u64,
+    out: &Path,
+) -> Result<ControllerEval, TrainError> {
+    if chunk == 0 || episodes == 0 {
+        return Err(TrainError::Config("an evaluation needs >= 1 episode and chunks of >= 1".into()));
+    }
+    let model_hash = file_sha256(model)?;
+    let mut parts = Vec::new();
+    let mut done = 0;
+    while done < episodes {
+        let n = chunk.min(episodes - done);
+        let seed = first_seed + done;
+        let dir = chunk_dir(out, seed, n);
+        let reused = std::fs::read(dir.join("eval.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<ChunkRecord>(&b).ok())
+            .filter(|r| r.model_sha256 == model_hash && r.eval.episodes == n && r.eval.first_seed == seed)
+            .map(|r| r.eval);
+        let e = match reused {
+            Some(e) => {
+                tracing::info!(first_seed = seed, episodes = n, "evaluation chunk reused");
+                e
+            }
+            None => {
+                let _ = std::fs::remove_dir_all(&dir);
+                let e = eval_with_controller(hpsg, model, scenario, n, seed, &dir)?;
+                // The record names the model by hash, so a retrained model is evaluated again.
+                write_eval(&e, &dir)?;
+                let record = ChunkRecord { model_sha256: model_hash.clone(), eval: e.clone() };
+                std::fs::write(dir.join("eval.json"), serde_json::to_vec_pretty(&record).unwrap_or_default())
+                    .map_err(|err| TrainError::io(dir.join("eval.json"), err))?;
+                e
+            }
+        };
+        parts.push(e);
+        done += n;
+    }
+    let mut merged = merge(&parts)?;
+    merged.model = model.display().to_string();
+    merged.report = out.join("chunks");
+    merged.command =
+        format!("{} chunks of <= {chunk} episodes: {}", parts.len(), parts.first().map_or("", |p| p.command.as_str()));
+    Ok(merged)
+}
+
+/// A chunk's `eval.json`: the evaluation and the hash of the model it evaluated.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct ChunkRecord {
+    model_sha256: String,
+    #[serde(flatten)]
+    eval: ControllerEval,
+}
+
+fn file_sha256(path: &Path) -> Result<String, TrainError> {
+    use sha2::Digest;
+    let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+    Ok(format!("{:x}", sha2::Sha256::digest(&bytes)))
+}
+
+/// Merges consecutive chunks (see the module docs).
+pub fn merge(parts: &[ControllerEval]) -> Result<ControllerEval, TrainError> {
+    let first = parts.first().ok_or_else(|| TrainError::Config("nothing to merge".into()))?;
+    let count = |rate: f64, n: u64| (rate * n as f64).round() as u64;
+    let (mut attempts, mut episodes, mut success, mut collision, mut complete) = (0u64, 0u64, 0u64, 0u64, 0u64);
+    let (mut cleared, mut cleared_n) = (0u64, 0u64);
+    let (mut success_mean, mut collision_mean, mut mean_n) = (0.0f64, 0.0f64, 0u64);
+    let mut faults = std::collections::BTreeMap::new();
+    let add = |acc: &mut Option<u64>, v: Option<u64>| {
+        if let Some(v) = v {
+            *acc = Some(acc.unwrap_or(0) + v);
+        }
+    };
+    let (mut disagreements, mut timeouts, mut fallbacks) = (None, None, None);
+    let mut wall_s = 0.0;
+    let mut expected_seed = first.first_seed;
+    for p in parts {
+        if p.first_seed != expected_seed || p.scenario != first.scenario {
+            return Err(TrainError::Config(format!(
+                "chunks are not consecutive: one starts at seed {} on {}, expected {expected_seed} on {}",
+                p.first_seed, p.scenario, first.scenario
+            )));
+        }
+        expected_seed += p.episodes;
+        attempts += p.attempts;
+        episodes += p.episodes;
+        success += count(p.grasp_success_rate, p.attempts);
+        collision += count(p.collision_rate, p.attempts);
+        complete += count(p.completion_rate, p.episodes);
+        if let Some(c) = p.cleared_rate {
+            cleared += count(c, p.episodes);
+            cleared_n += p.episodes;
+        }
+        if let (Some(s), Some(c)) = (p.grasp_success_rate_episode_mean, p.collision_rate_episode_mean) {
+            success_mean += s * p.episodes as f64;
+            collision_mean += c * p.episodes as f64;
+            mean_n += p.episodes;
+        }
+        for (k, v) in &p.faults {
+            *faults.entry(k.clone()).or_insert(0) += v;
+        }
+        add(&mut disagreements, p.device_truth_disagreements);
+        add(&mut timeouts, p.gripper_close_timeouts);
+        add(&mut fallbacks, p.fallback_attempts);
+        wall_s += p.wall_s;
+    }
+    let rate = |k: u64, n: u64| if n == 0 { 0.0 } else { k as f64 / n as f64 };
+    Ok(ControllerEval {
+        model: first.model.clone(),
+        scenario: first.scenario.clone(),
+        first_seed: first.first_seed,
+        episodes,
+        attempts,
+        grasp_success_rate: rate(success, attempts),
+        completion_rate: rate(complete, episodes),
+        collision_rate: rate(collision, attempts),
+        cleared_rate: (cleared_n == episodes).then(|| rate(cleared, episodes)),
+        device_truth_disagreements: disagreements,
+        gripper_close_timeouts: timeouts,
+        fallback_attempts: fallbacks,
+        grasp_success_rate_episode_mean: (mean_n == episodes).then(|| success_mean / episodes.max(1) as f64),
+        collision_rate_episode_mean: (mean_n == episodes).then(|| collision_mean / episodes.max(1) as f64),
+        faults,
+        wall_s,
+        command: first.command.clone(),
+        report: first.report.clone(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn part(first_seed: u64, episodes: u64, attempts: u64, success: u64, complete: u64) -> ControllerEval {
+        ControllerEval {
+            model: "m".into(),
+            scenario: "blocks10".into(),
+            first_seed,
+            episodes,
+            attempts,
+            grasp_success_rate: success as f64 / attempts as f64,
+            completion_rate: complete as f64 / episodes as f64,
+            collision_rate: 1.0 / attempts as f64,
+            cleared_rate: Some(1.0),
+            device_truth_disagreements: Some(1),
+            gripper_close_timeouts: Some(0),
+            fallback_attempts: None,
+            grasp_success_rate_episode_mean: Some(0.5),
+            collision_rate_episode_mean: Some(0.1),
+            faults: [("x".to_string(), 2)].into(),
+            wall_s: 10.0,
+            command: "c".into(),
+            report: "r".into(),
+        }
+    }
+
+    #[test]
+    fn merging_sums_counts_and_refuses_gaps() {
+        let m = merge(&[part(1000, 3, 33, 30, 2), part(1003, 2, 21, 19, 1)]).unwrap();
+        assert_eq!((m.episodes, m.attempts, m.first_seed), (5, 54, 1000));
+        assert!((m.grasp_success_rate - 49.0 / 54.0).abs() < 1e-12, "a rate of counts, not a mean of rates");
+        assert!((m.completion_rate - 3.0 / 5.0).abs() < 1e-12);
+        assert!((m.collision_rate - 2.0 / 54.0).abs() < 1e-12);
+        assert_eq!(m.faults["x"], 4);
+        assert_eq!(m.device_truth_disagreements, Some(2));
+        assert_eq!(m.fallback_attempts, None);
+        assert!(merge(&[part(1000, 3, 33, 30, 2), part(1004, 2, 21, 19, 1)]).is_err(), "a gap in the seeds");
+        assert!(merge(&[]).is_err());
+    }
+}
