@@ -18,11 +18,9 @@ use clap::{Parser, Subcommand};
 
 mod prefs_cli;
 mod stage3_cli;
-use hpsg_models::contract::Provenance;
 use hpsg_sim::env::AttemptExecution;
-use hpsg_train::export::{export_to_file, policy_contract};
 use hpsg_train::reward::RewardKind;
-use hpsg_train::run::{EnvSpec, RunConfig, Trainer, load_checkpoint_for_export};
+use hpsg_train::run::{EnvSpec, RunConfig, Trainer};
 
 #[derive(Parser, Debug)]
 #[command(name = "hpsg-train", version, about = "HPSG stage 1: DQN pre-training and ONNX export")]
@@ -263,19 +261,8 @@ impl NetArgs {
 }
 
 fn export_checkpoint(checkpoint: &std::path::Path, out: &std::path::Path) -> Result<()> {
-    let (cfg, state, net) = load_checkpoint_for_export(checkpoint)
-        .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
-    if cfg.geometry != hpsg_train::dqn::Geometry::CELL {
-        bail!("the run used geometry {:?}; the model contract needs 224/320", cfg.geometry);
-    }
-    let provenance = Provenance {
-        run_id: cfg.run_id.clone(),
-        reward_type: cfg.reward.reward_type(),
-        step: state.step,
-        dataset_hash: "none".to_owned(),
-    };
-    export_to_file(&net, &policy_contract(&cfg.net, provenance), out)
-        .with_context(|| format!("exporting to {}", out.display()))?;
+    let (cfg, state) = hpsg_train::run::export_checkpoint(checkpoint, out)
+        .with_context(|| format!("exporting {} to {}", checkpoint.display(), out.display()))?;
     println!("wrote {} (step {}, run {})", out.display(), state.step, cfg.run_id);
     Ok(())
 }

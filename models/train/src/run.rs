@@ -790,3 +790,32 @@ pub fn load_checkpoint_for_export(ck: &Path) -> Result<(RunConfig, RunState, QNe
     let net = load_net(&cfg.net, &ck.join("online.bpk"), &burn::tensor::Device::flex())?;
     Ok((cfg, state, net))
 }
+
+/// Exports the policy of checkpoint `ck` to `out` (contract-stamped, with the run's
+/// provenance) and returns its run config and state. Needs only the checkpoint and the
+/// run's `config.json`, not the replay ring.
+pub fn export_checkpoint(ck: &Path, out: &Path) -> Result<(RunConfig, RunState), TrainError> {
+    let (cfg, state, net) = load_checkpoint_for_export(ck)?;
+    if cfg.geometry != Geometry::CELL {
+        return Err(TrainError::Config(format!(
+            "the run used geometry {:?}; the model contract needs 224/320",
+            cfg.geometry
+        )));
+    }
+    let provenance = Provenance {
+        run_id: cfg.run_id.clone(),
+        reward_type: cfg.reward.reward_type(),
+        step: state.step,
+        dataset_hash: "none".to_owned(),
+    };
+    crate::export::export_to_file(&net, &crate::export::policy_contract(&cfg.net, provenance), out)?;
+    Ok((cfg, state))
+}
+
+/// The newest complete checkpoint of the run in `dir` and its state, if any.
+pub fn latest_checkpoint(dir: &Path) -> Option<(PathBuf, RunState)> {
+    let name = std::fs::read_to_string(dir.join("checkpoints").join("latest")).ok()?;
+    let ck = dir.join("checkpoints").join(name.trim());
+    let state: RunState = parse(&ck.join("state.json")).ok()?;
+    Some((ck, state))
+}

@@ -42,7 +42,7 @@ use crate::eval_chunks::eval_in_chunks;
 pub const EVAL_CHUNK: u64 = 25;
 use crate::export::{export_to_file, policy_contract};
 use crate::reward::RewardKind;
-use crate::run::{RunConfig, StepMetrics, Trainer, load_checkpoint_for_export};
+use crate::run::{RunConfig, StepMetrics, Trainer, export_checkpoint, latest_checkpoint, load_checkpoint_for_export};
 
 /// The paper's Table I: (grasp success %, completion %, collision %).
 pub fn paper_row(kind: RewardKind) -> (f64, f64, f64) {
@@ -174,37 +174,46 @@ pub fn run_table1(
             Err(std::fs::TryLockError::Error(e)) => return Err(TrainError::io(&lock_path, e)),
         }
         let train = dir.join("train");
-        let mut trainer = if train.join("config.json").exists() {
-            Trainer::resume(&train)?
-        } else {
-            let rm = kind.needs_reward_model().then(|| plan.reward_model.clone());
-            let mut cfg = RunConfig::paper_finetune(
-                &base,
-                &format!("table1-{}", kind.name()),
-                kind,
-                plan.steps,
-                plan.init.clone(),
-                rm,
-            );
-            cfg.seed = plan.seed;
-            cfg.checkpoint_every = plan.checkpoint_every;
-            cfg.dqn.kl_estimate = plan.kl;
-            Trainer::create(cfg, &train)?
-        };
-        trainer.progress = true;
-        trainer.stop = stop.clone();
-        let summary = trainer.run(None)?;
-        if summary.steps_done < plan.steps {
-            tracing::warn!(
-                row = kind.name(),
-                steps = summary.steps_done,
-                "stopped before the budget; run again to resume"
-            );
-            break;
-        }
         let model = dir.join("model.onnx");
-        let contract = policy_contract(&trainer.config().net, trainer.provenance()?);
-        export_to_file(trainer.agent().online(), &contract, &model)?;
+        match latest_checkpoint(&train) {
+            // Trained: export from the last checkpoint (no replay ring needed, so a row
+            // restored from its committed files is evaluated without training again).
+            Some((ck, state)) if state.step >= plan.steps => {
+                export_checkpoint(&ck, &model)?;
+            }
+            _ => {
+                let mut trainer = if train.join("config.json").exists() {
+                    Trainer::resume(&train)?
+                } else {
+                    let rm = kind.needs_reward_model().then(|| plan.reward_model.clone());
+                    let mut cfg = RunConfig::paper_finetune(
+                        &base,
+                        &format!("table1-{}", kind.name()),
+                        kind,
+                        plan.steps,
+                        plan.init.clone(),
+                        rm,
+                    );
+                    cfg.seed = plan.seed;
+                    cfg.checkpoint_every = plan.checkpoint_every;
+                    cfg.dqn.kl_estimate = plan.kl;
+                    Trainer::create(cfg, &train)?
+                };
+                trainer.progress = true;
+                trainer.stop = stop.clone();
+                let summary = trainer.run(None)?;
+                if summary.steps_done < plan.steps {
+                    tracing::warn!(
+                        row = kind.name(),
+                        steps = summary.steps_done,
+                        "stopped before the budget; run again to resume"
+                    );
+                    break;
+                }
+                let contract = policy_contract(&trainer.config().net, trainer.provenance()?);
+                export_to_file(trainer.agent().online(), &contract, &model)?;
+            }
+        }
         let chunked =
             eval_in_chunks(hpsg, &model, &plan.scenario, plan.episodes, plan.first_seed, EVAL_CHUNK, &dir.join("eval"));
         let eval = match chunked {

@@ -1,7 +1,8 @@
 //! CI's miniature of the whole HPSG chain in the twin, through the binary: collect a few
 //! states with the shipped policy → oracle → export → reward model from the pre-trained
 //! checkpoint → WSR fine-tuning in the MuJoCo cell → export → evaluation through the
-//! controller (`hpsg sim`).
+//! controller (`hpsg sim`); and `table1` with a tiny budget: a row trained, evaluated in
+//! chunks, reused by the next call, the other rows listed as missing.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -91,4 +92,54 @@ fn collect_label_export_reward_model_finetune_and_evaluate_in_the_twin() {
         serde_json::from_slice(&std::fs::read(dir.path().join("eval/eval.json")).unwrap()).unwrap();
     assert_eq!(eval["episodes"].as_u64(), Some(1));
     assert!(eval["attempts"].as_u64().unwrap() >= 1);
+}
+
+#[test]
+fn table1_trains_evaluates_and_reuses_a_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("table1").to_string_lossy().into_owned();
+    let args = [
+        "table1",
+        "--init",
+        PRETRAINED,
+        "--rm",
+        "models/shipped/hpsg-reward-blocks10.onnx",
+        "--steps",
+        "2",
+        "--checkpoint-every",
+        "2",
+        "--episodes",
+        "1",
+        "--out",
+        &out,
+        "--row",
+        "wsr",
+    ];
+    let text = run(train_cmd(&args));
+    assert!(text.contains("| WSR |"), "{text}");
+    assert!(text.contains("Not finished yet: Binary, Binary + Collision, Binary + Push, Distance, RM-only"), "{text}");
+    let row = dir.path().join("table1/wsr");
+    assert!(row.join("model.onnx").is_file() && row.join("eval/chunks/seeds-1000-1000/eval.json").is_file());
+    for f in ["table1.md", "table1.html", "table1.json", "curves.png"] {
+        assert!(dir.path().join("table1").join(f).is_file(), "{f}");
+    }
+    let table: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("table1/table1.json")).unwrap()).unwrap();
+    assert_eq!(table["rows"][0]["reward"], "wsr");
+    assert_eq!(table["rows"][0]["eval"]["episodes"], 1);
+    // The replay ring is not needed once a row is trained: a row restored from its
+    // committed files is reused as it is.
+    std::fs::remove_file(row.join("train/replay.ring")).unwrap();
+    let before = std::fs::metadata(row.join("eval/eval.json")).unwrap().modified().unwrap();
+    run(train_cmd(&args));
+    assert_eq!(
+        std::fs::metadata(row.join("eval/eval.json")).unwrap().modified().unwrap(),
+        before,
+        "the finished row was reused"
+    );
+    // Another plan in the same folder is refused.
+    let mut other = args.to_vec();
+    other[6] = "3";
+    let refused = train_cmd(&other).output().unwrap();
+    assert!(!refused.status.success() && String::from_utf8_lossy(&refused.stderr).contains("another plan"));
 }
