@@ -20,17 +20,6 @@ use serde::{Deserialize, Serialize};
 use crate::error::TrainError;
 use crate::run::EvalMetrics;
 
-/// The paper's Table I (grasp success %, completion %, collision %; 300 simulated
-/// episodes each), for the Markdown report.
-pub const PAPER_ROWS: [(&str, f64, f64, f64); 6] = [
-    ("Binary (paper)", 84.90, 99.00, 11.94),
-    ("Binary + Collision (paper)", 56.79, 52.33, 9.21),
-    ("Binary + Push (paper)", 78.68, 97.67, 17.06),
-    ("Distance (paper)", 72.07, 96.33, 23.32),
-    ("RM-only (paper)", 89.30, 95.33, 4.59),
-    ("WSR (paper)", 93.77, 99.67, 6.04),
-];
-
 /// What one controller evaluation measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ControllerEval {
@@ -171,8 +160,9 @@ pub fn markdown(e: &ControllerEval) -> String {
             100.0 * c
         ));
     }
-    for (name, success, completion, collision) in PAPER_ROWS {
-        md.push_str(&format!("| {name} | {success:.2} | {completion:.2} | {collision:.2} |\n"));
+    for kind in crate::reward::RewardKind::ALL {
+        let (success, completion, collision) = crate::table1::paper_row(kind);
+        md.push_str(&format!("| {} (paper) | {success:.2} | {completion:.2} | {collision:.2} |\n", kind.paper_name()));
     }
     md.push_str(
         "\nCompletion is the paper's: episodes in which every object was grasped successfully \

@@ -277,11 +277,7 @@ impl RewardModelTrainer {
                 continue;
             }
             let m = to_vec(self.margins(&net, &batch).detach())?;
-            for &d in &m {
-                // −log σ(d), computed stably.
-                let d = f64::from(d);
-                loss_sum += if d >= 0.0 { (-d).exp().ln_1p() } else { -d + d.exp().ln_1p() };
-            }
+            loss_sum += m.iter().map(|&d| bt_loss(f64::from(d))).sum::<f64>();
             correct += accuracy(&m) * m.len() as f64;
             pairs += m.len() as u64;
         }
@@ -371,6 +367,11 @@ impl RewardModelTrainer {
     }
 }
 
+/// The Bradley–Terry loss of one pair with margin `d = r_w − r_l`: `−log σ(d)`, stably.
+pub fn bt_loss(d: f64) -> f64 {
+    if d >= 0.0 { (-d).exp().ln_1p() } else { -d + d.exp().ln_1p() }
+}
+
 /// Fraction of margins above zero, ties one half.
 pub fn accuracy(margins: &[f32]) -> f64 {
     if margins.is_empty() {
@@ -455,5 +456,7 @@ mod tests {
     fn accuracy_counts_ties_as_half() {
         assert_eq!(accuracy(&[1.0, -1.0, 0.0, 2.0]), 0.625);
         assert_eq!(accuracy(&[]), 0.0);
+        assert!((bt_loss(0.0) - std::f64::consts::LN_2).abs() < 1e-12);
+        assert!((bt_loss(-3.0) - (1.0 + 3f64.exp()).ln()).abs() < 1e-12);
     }
 }

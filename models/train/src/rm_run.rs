@@ -23,8 +23,8 @@ use crate::curves::{EPSILON, LOSS, Panel, SUCCESS, smooth, write_panels_png};
 use crate::error::TrainError;
 use crate::pairs::{PrefData, PrefSplit, label_agreement, load_export};
 use crate::reward_model::{
-    PairScore, RewardModelTrainer, RmConfig, RmEpoch, RmReport, accuracy, read_epoch_checkpoint, reward_provenance,
-    write_epoch_checkpoint,
+    PairScore, RewardModelTrainer, RmConfig, RmEpoch, RmReport, accuracy, bt_loss, read_epoch_checkpoint,
+    reward_provenance, write_epoch_checkpoint,
 };
 use crate::rm_reward::{RewardModel, score_of_logit};
 use crate::run::load_checkpoint_for_export;
@@ -200,8 +200,7 @@ fn ort_check(model: &Path, val: &PrefSplit, maps_dir: &Path) -> Result<PairScore
         let logit = |a: &hpsg_models::select::GraspAction| maps.get(a.rotation, a.row, a.col).unwrap_or(f32::NAN);
         for &(w, l) in &g.pairs {
             let d = logit(&g.actions[w]) - logit(&g.actions[l]);
-            let d64 = f64::from(d);
-            loss += if d64 >= 0.0 { (-d64).exp().ln_1p() } else { -d64 + d64.exp().ln_1p() };
+            loss += bt_loss(f64::from(d));
             margins.push(d);
         }
         if drawn < 4 && !g.flipped {

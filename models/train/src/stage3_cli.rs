@@ -44,6 +44,18 @@ pub struct RewardArgs {
     resume: bool,
 }
 
+/// The fine-tuning settings `finetune` and `table1` share.
+#[derive(clap::Args, Debug, Clone, Copy)]
+struct RecipeArgs {
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, default_value_t = 250)]
+    checkpoint_every: u64,
+    /// The regulariser: the exact KL over the executed yaw, or Eq. 4's sampled log ratio.
+    #[arg(long, value_enum, default_value_t = KlEstimate::Exact)]
+    kl: KlEstimate,
+}
+
 /// Arguments of `hpsg-train finetune`.
 #[derive(clap::Args, Debug)]
 pub struct FinetuneArgs {
@@ -60,13 +72,8 @@ pub struct FinetuneArgs {
     /// Run directory.
     #[arg(long)]
     out: PathBuf,
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    #[arg(long, default_value_t = 250)]
-    checkpoint_every: u64,
-    /// The regulariser: the exact KL over the executed yaw, or Eq. 4's sampled log ratio.
-    #[arg(long, value_enum, default_value_t = KlEstimate::Exact)]
-    kl: KlEstimate,
+    #[command(flatten)]
+    recipe: RecipeArgs,
     /// Env steps between greedy evaluations (0: never).
     #[arg(long, default_value_t = 0)]
     eval_every: u64,
@@ -94,13 +101,8 @@ pub struct Table1Args {
     /// Fine-tuning steps per row (the one budget).
     #[arg(long, default_value_t = 2000)]
     steps: u64,
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    #[arg(long, default_value_t = 250)]
-    checkpoint_every: u64,
-    /// The regulariser: the exact KL over the executed yaw, or Eq. 4's sampled log ratio.
-    #[arg(long, value_enum, default_value_t = KlEstimate::Exact)]
-    kl: KlEstimate,
+    #[command(flatten)]
+    recipe: RecipeArgs,
     /// Evaluation episodes per row.
     #[arg(long, default_value_t = 300)]
     episodes: u64,
@@ -166,9 +168,9 @@ pub fn run_finetune(a: FinetuneArgs) -> Result<()> {
         let rm = a.rm.map(|p| p.canonicalize().with_context(|| format!("reward model {}", p.display()))).transpose()?;
         let id = a.out.file_name().map_or_else(|| "finetune".to_owned(), |n| n.to_string_lossy().into_owned());
         let mut cfg = RunConfig::paper_finetune(&base, &id, a.reward, a.steps, init, rm);
-        cfg.seed = a.seed;
-        cfg.checkpoint_every = a.checkpoint_every;
-        cfg.dqn.kl_estimate = a.kl;
+        cfg.seed = a.recipe.seed;
+        cfg.checkpoint_every = a.recipe.checkpoint_every;
+        cfg.dqn.kl_estimate = a.recipe.kl;
         cfg.eval_every = a.eval_every;
         cfg.eval_episodes = a.eval_episodes;
         Trainer::create(cfg, &a.out).with_context(|| format!("creating run {}", a.out.display()))?
@@ -185,12 +187,12 @@ pub fn run_table1(a: Table1Args) -> Result<()> {
         init: a.init.canonicalize().with_context(|| format!("checkpoint {}", a.init.display()))?,
         reward_model: a.rm.canonicalize().with_context(|| format!("reward model {}", a.rm.display()))?,
         steps: a.steps,
-        seed: a.seed,
-        checkpoint_every: a.checkpoint_every,
+        seed: a.recipe.seed,
+        checkpoint_every: a.recipe.checkpoint_every,
         episodes: a.episodes,
         first_seed: a.eval_seed,
         scenario: a.scenario,
-        kl: a.kl,
+        kl: a.recipe.kl,
     };
     let rows = if a.rows.is_empty() { RewardKind::ALL.to_vec() } else { a.rows };
     println!("{}", serde_json::to_string_pretty(&plan)?);

@@ -44,7 +44,8 @@ use crate::export::{export_to_file, policy_contract};
 use crate::reward::RewardKind;
 use crate::run::{RunConfig, StepMetrics, Trainer, export_checkpoint, latest_checkpoint, load_checkpoint_for_export};
 
-/// The paper's Table I: (grasp success %, completion %, collision %).
+/// The paper's Table I: (grasp success %, completion %, collision %; 300 simulated
+/// episodes each). The one copy of these numbers (evaluation reports read them too).
 pub fn paper_row(kind: RewardKind) -> (f64, f64, f64) {
     match kind {
         RewardKind::Binary => (84.90, 99.00, 11.94),
