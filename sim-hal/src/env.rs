@@ -529,11 +529,15 @@ impl SimEnv {
                 self.cell.step((d.interval_s / dt).round() as usize);
             }
             self.cell.step((d.settle_s / dt).round() as usize);
+            // Every object, not only this round's: a later drop can knock one that had
+            // landed out of the workspace (seen in blocks30).
             let objects = self.cell.objects();
-            pending.retain(|&i| {
-                let p = objects[i].position;
-                !(ws.contains(p[0], p[1], 0.0) && p[2] > -0.01)
-            });
+            pending = (0..n)
+                .filter(|&i| {
+                    let p = objects[i].position;
+                    !(ws.contains(p[0], p[1], 0.0) && p[2] > -0.01)
+                })
+                .collect();
             if pending.is_empty() {
                 break;
             }

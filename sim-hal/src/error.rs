@@ -30,9 +30,6 @@ pub enum SimError {
     /// (The cause is in the message, not a `source()`, so a chain printer states it once.)
     #[error("mesh {path}: {reason}")]
     Mesh { path: PathBuf, reason: MeshError },
-    /// A scenario that is reserved in the API but not built yet.
-    #[error("scenario '{0}' is not available yet (only blocks10 and blocks30 are)")]
-    UnsupportedScenario(String),
     /// The analytic kinematics and the MJCF model disagree (wrong assets or mounting).
     #[error(
         "kinematics self-check failed: hal FK and MuJoCo disagree by {position_error_m:.2e} m / {rotation_error_rad:.2e} rad"

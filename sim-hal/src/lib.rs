@@ -81,6 +81,7 @@ pub mod assets;
 pub mod camera;
 pub mod cell;
 pub mod convex;
+pub mod domains;
 pub mod env;
 pub mod error;
 pub mod inspect;

@@ -167,12 +167,26 @@ pub fn load_mesh_object(
         report.dropped_slivers += r.dropped_slivers;
         report.flipped += r.flipped;
     };
-    // The whole surface (one part) or each convex part of a decomposed file, in metres.
+    // The whole surface (one part) or each convex part of a decomposed file, in metres. A
+    // part of a decomposed file that encloses almost nothing (pybullet's procedural objects
+    // have a few such flakes) is dropped and counted; any other defect refuses the object.
     let mut parts = Vec::with_capacity(file.parts.len());
+    let mut last_thin = None;
     for part in &file.parts {
-        let (fixed, r) = repair(&part.map_vertices(|v| v.map(|c| c * file_scale))).map_err(fail)?;
-        add(r);
-        parts.push(fixed);
+        match repair(&part.map_vertices(|v| v.map(|c| c * file_scale))) {
+            Ok((fixed, r)) => {
+                add(r);
+                parts.push(fixed);
+            }
+            Err(e @ MeshError::TooThin { .. }) if file.parts.len() > 1 => {
+                report.dropped_parts += 1;
+                last_thin = Some(e);
+            }
+            Err(e) => return Err(fail(e)),
+        }
+    }
+    if parts.is_empty() {
+        return Err(fail(last_thin.unwrap_or(MeshError::Empty)));
     }
     let whole = TriMesh::concat(&parts);
     let props = whole.mass_properties();
@@ -305,5 +319,23 @@ mod tests {
         let p = write(dir.path(), "c", &[open], None);
         let e = load(&p).unwrap_err().to_string();
         assert!(e.contains("c.obj") && e.contains("not a closed surface"), "{e}");
+    }
+
+    #[test]
+    fn a_decomposed_file_drops_its_flakes_and_is_refused_when_only_flakes_remain() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = DecompositionCache::new(dir.path().join("cache"));
+        let load = |p: &Path| load_mesh_object(p, &cache, &DecompositionParams::default(), &FitRule::default());
+        let flake = |dx: f64| box_mesh(1e-4, 1e-4, 1e-4).map_vertices(|v| [v[0] + dx, v[1], v[2]]);
+        let p = write(dir.path(), "blob", &[box_mesh(0.03, 0.03, 0.03), flake(0.1)], None);
+        let o = load(&p).unwrap();
+        assert_eq!((o.repair.dropped_parts, o.pieces.len()), (1, 1));
+        assert!((o.volume_m3 / 0.03f64.powi(3) - 1.0).abs() < 1e-5, "{}", o.volume_m3);
+        let p = write(dir.path(), "flakes", &[flake(0.0), flake(0.1)], None);
+        let e = load(&p).unwrap_err().to_string();
+        assert!(e.contains("flakes.obj") && e.contains("less than"), "{e}");
+        // A single-part mesh is not "decomposed": its thinness refuses it as before.
+        let p = write(dir.path(), "one", &[flake(0.0)], None);
+        assert!(load(&p).unwrap_err().to_string().contains("less than"));
     }
 }

@@ -40,6 +40,9 @@ pub struct RepairReport {
     pub dropped_slivers: usize,
     /// Triangles turned over to orient their piece consistently and outward.
     pub flipped: usize,
+    /// Convex parts of an already decomposed file dropped for enclosing almost nothing
+    /// (counted by the object loader, [`crate::mesh_object`]).
+    pub dropped_parts: usize,
 }
 
 impl RepairReport {

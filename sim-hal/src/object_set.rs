@@ -39,15 +39,31 @@ impl ObjectSet {
         params: &DecompositionParams,
         fit: &FitRule,
     ) -> Result<Self, SimError> {
+        Self::load_selected(dir, &|_| true, cache, params, fit)
+    }
+
+    /// Loads the meshes in `dir` whose file stem `select` accepts (a domain's split side,
+    /// [`crate::domains`]); the others are not read at all.
+    pub fn load_selected(
+        dir: &Path,
+        select: &dyn Fn(&str) -> bool,
+        cache: &DecompositionCache,
+        params: &DecompositionParams,
+        fit: &FitRule,
+    ) -> Result<Self, SimError> {
         let start = Instant::now();
         let entries = std::fs::read_dir(dir).map_err(|e| SimError::Io { path: dir.to_path_buf(), source: e })?;
         let mut files: Vec<PathBuf> = entries
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.is_file() && MeshFormat::of(p).is_some())
+            .filter(|p| p.file_stem().and_then(|s| s.to_str()).is_some_and(select))
             .collect();
         files.sort();
         if files.is_empty() {
-            return Err(SimError::InvalidConfig(format!("{} holds no .obj or .stl mesh", dir.display())));
+            return Err(SimError::InvalidConfig(format!(
+                "{} holds no .obj or .stl mesh (of those asked for)",
+                dir.display()
+            )));
         }
         let (mut objects, mut skipped) = (Vec::new(), Vec::new());
         for f in files {

@@ -8,11 +8,13 @@
 //!
 //! `objects:DIR` draws its objects from a folder of OBJ or STL meshes
 //! ([`crate::object_set`]), each made into a body of convex pieces
-//! ([`crate::mesh_object`]). `dexnet` and `daily` are reserved in the API ([`Scenario`])
-//! for the cross-domain object sets (pybullet's procedural random URDFs, YCB meshes); they
-//! return [`SimError::UnsupportedScenario`] until their fetchers exist.
+//! ([`crate::mesh_object`]). `dexnet` and `daily` are the paper's cross-domain sets
+//! (pybullet's procedural multi-part objects, YCB meshes; [`crate::domains`]), folders of
+//! the same kind that set-up unpacks, 10 held-out objects per scene (`dexnet:train` and
+//! `daily:train` draw from the training side of the split).
 
 use crate::convex::{DecompositionCache, DecompositionParams};
+use crate::domains::{Domain, Split};
 use crate::error::SimError;
 use crate::mesh_object::{FitRule, MeshObject};
 use crate::object_set::ObjectSet;
@@ -35,10 +37,9 @@ pub enum Scenario {
     Blocks30,
     /// `n` toy blocks (tests, curricula); 1..=64.
     Blocks(u32),
-    /// Reserved: DexNet-like procedural objects.
-    DexNet,
-    /// Reserved: daily objects (YCB).
-    Daily,
+    /// One of the paper's cross-domain object sets, drawn from one side of its split
+    /// (`dexnet`, `daily`: held out; `dexnet:train`, `daily:train`).
+    Domain { domain: Domain, split: Split },
     /// `count` objects drawn from the meshes in `dir` (`objects:DIR`, see
     /// [`crate::object_set`]).
     Objects { dir: PathBuf, count: u32 },
@@ -60,7 +61,7 @@ impl Scenario {
             Scenario::Objects { count, .. } => {
                 Err(SimError::InvalidConfig(format!("an objects scenario needs 1..=64 objects, got {count}")))
             }
-            Scenario::DexNet | Scenario::Daily => Err(SimError::UnsupportedScenario(self.to_string())),
+            Scenario::Domain { domain, .. } => Ok(domain.objects_per_scene() as usize),
         }
     }
 
@@ -86,8 +87,8 @@ impl fmt::Display for Scenario {
             Scenario::Blocks10 => f.write_str("blocks10"),
             Scenario::Blocks30 => f.write_str("blocks30"),
             Scenario::Blocks(n) => write!(f, "blocks{n}"),
-            Scenario::DexNet => f.write_str("dexnet"),
-            Scenario::Daily => f.write_str("daily"),
+            Scenario::Domain { domain, split: Split::HeldOut } => write!(f, "{domain}"),
+            Scenario::Domain { domain, split: Split::Train } => write!(f, "{domain}:train"),
             Scenario::Objects { dir, .. } => write!(f, "objects:{}", dir.display()),
         }
     }
@@ -107,8 +108,14 @@ impl FromStr for Scenario {
         match s.as_str() {
             "blocks10" => Ok(Scenario::Blocks10),
             "blocks30" => Ok(Scenario::Blocks30),
-            "dexnet" => Ok(Scenario::DexNet),
-            "daily" => Ok(Scenario::Daily),
+            "dexnet" | "daily" | "dexnet:train" | "daily:train" => {
+                let (name, split) = match s.strip_suffix(":train") {
+                    Some(name) => (name, Split::Train),
+                    None => (s.as_str(), Split::HeldOut),
+                };
+                let domain = if name == "dexnet" { Domain::DexNet } else { Domain::Daily };
+                Ok(Scenario::Domain { domain, split })
+            }
             _ => match s.strip_prefix("blocks").and_then(|n| n.parse::<u32>().ok()) {
                 Some(n) => {
                     let sc = Scenario::Blocks(n);
@@ -116,7 +123,7 @@ impl FromStr for Scenario {
                     Ok(sc)
                 }
                 None => Err(SimError::InvalidConfig(format!(
-                    "unknown scenario '{s}' (expected blocks10, blocks30, blocksN, dexnet, daily, objects:DIR)"
+                    "unknown scenario '{s}' (expected blocks10, blocks30, blocksN, dexnet, daily, dexnet:train, daily:train, objects:DIR)"
                 ))),
             },
         }
@@ -137,18 +144,31 @@ impl ObjectSource {
     /// from the decomposition cache where it can).
     pub fn for_scenario(scenario: &Scenario) -> Result<Self, SimError> {
         let count = scenario.object_count()?;
+        let cache = || DecompositionCache::new(DecompositionCache::default_dir());
+        let loaded = |set: ObjectSet| {
+            tracing::info!(
+                scenario = %scenario,
+                objects = set.objects.len(),
+                skipped = set.skipped.len(),
+                load_s = set.load_s,
+                "mesh objects loaded"
+            );
+            Ok(ObjectSource::Meshes { set: Arc::new(set), count })
+        };
         match scenario {
             Scenario::Objects { dir, .. } => {
-                let cache = DecompositionCache::new(DecompositionCache::default_dir());
-                let set = ObjectSet::load(dir, &cache, &DecompositionParams::default(), &FitRule::default())?;
-                tracing::info!(
-                    dir = %dir.display(),
-                    objects = set.objects.len(),
-                    skipped = set.skipped.len(),
-                    load_s = set.load_s,
-                    "mesh objects loaded"
-                );
-                Ok(ObjectSource::Meshes { set: Arc::new(set), count })
+                loaded(ObjectSet::load(dir, &cache(), &DecompositionParams::default(), &FitRule::default())?)
+            }
+            Scenario::Domain { domain, split } => {
+                let rule = domain.split_rule();
+                let set = ObjectSet::load_selected(
+                    &domain.dir()?,
+                    &|stem| rule.split_of(stem) == *split,
+                    &cache(),
+                    &DecompositionParams::default(),
+                    &FitRule::default(),
+                )?;
+                loaded(set)
             }
             _ => Ok(ObjectSource::Blocks(count)),
         }
@@ -412,7 +432,15 @@ mod tests {
         assert_eq!("blocks3".parse::<Scenario>().unwrap(), Scenario::Blocks(3));
         assert!("blocks0".parse::<Scenario>().is_err());
         assert!("pebbles".parse::<Scenario>().is_err());
-        assert!(matches!(Scenario::Daily.object_count(), Err(SimError::UnsupportedScenario(_))));
+        let daily: Scenario = "daily".parse().unwrap();
+        assert_eq!(daily, Scenario::Domain { domain: Domain::Daily, split: Split::HeldOut });
+        assert_eq!(daily.object_count().unwrap(), 10);
+        let train: Scenario = "DexNet:train".parse().unwrap();
+        assert_eq!(train, Scenario::Domain { domain: Domain::DexNet, split: Split::Train });
+        for name in ["daily", "dexnet", "dexnet:train", "daily:train"] {
+            assert_eq!(name.parse::<Scenario>().unwrap().to_string(), name);
+        }
+        assert!("daily:test".parse::<Scenario>().is_err());
         let parts: Scenario = "objects:my parts/".parse().unwrap();
         assert_eq!(parts, Scenario::Objects { dir: "my parts/".into(), count: DEFAULT_MESH_OBJECTS });
         assert_eq!(parts.to_string(), "objects:my parts/");

@@ -193,6 +193,26 @@ fn an_episode_on_a_folder_of_meshes_runs_through_the_cell() {
     assert!(dir.path().join("episode-000-front.png").is_file());
 }
 
+/// One short episode of each of the paper's cross-domain scenes (Table II), with the
+/// shipped policy: the scene is what the report says, the episode starts with the
+/// scenario's objects, and the policy's grasps reach the devices.
+#[test]
+fn an_episode_on_each_cross_domain_scene_runs_through_the_cell() {
+    for scenario in ["blocks30", "dexnet", "daily"] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = sim(&["--scenario", scenario, "--max-attempts", "2", "--seed", "4", "--no-pictures"], dir.path());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{scenario}: {stderr}");
+        let r = read_report(dir.path());
+        assert_eq!(r["scene"], scenario);
+        let episode = &r["episodes"][0];
+        let want = if scenario == "blocks30" { 30 } else { 10 };
+        assert_eq!(episode["objects_at_start"], want, "{scenario}: {episode}");
+        assert_eq!(r["attempts"].as_array().unwrap().len(), 2, "{scenario}: {r}");
+        assert_eq!(r["safety"]["envelope_refusals"], 0, "{scenario}");
+    }
+}
+
 /// Attempts of a report with their fault names (`None` for a clean attempt).
 fn attempt_faults(r: &serde_json::Value) -> Vec<Option<String>> {
     r["attempts"].as_array().unwrap().iter().map(|a| a["fault"].as_str().map(String::from)).collect()

@@ -38,7 +38,8 @@ pub struct SimArgs {
     /// Override the cell's model.
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Override the object scenario: blocks10, blocks30, blocksN, or objects:DIR (a folder
+    /// Override the object scenario: blocks10, blocks30, blocksN, dexnet, daily (the
+    /// held-out objects of Table II's sets; dexnet:train, daily:train), or objects:DIR (a folder
     /// of OBJ/STL meshes, each with an optional NAME.toml).
     #[arg(long)]
     pub scenario: Option<String>,
@@ -131,12 +132,13 @@ fn default_out(prefix: &str) -> PathBuf {
     PathBuf::from(format!("runs/{prefix}-{t}"))
 }
 
-fn finish(opts: &RunOptions, title: &str) -> anyhow::Result<ExitCode> {
+fn finish(opts: &RunOptions, title: &str, scene: &str) -> anyhow::Result<ExitCode> {
     let outcome = run_cell(opts)?;
     let report = crate::report::RunReport {
         title: title.to_string(),
         model: opts.cell.model_path.display().to_string(),
         cell: opts.cell.path.display().to_string(),
+        scene: scene.to_string(),
         devices: outcome.devices.clone(),
         started_utc: String::new(),
         wall_s: outcome.wall_s,
@@ -285,7 +287,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
         oracle: args.policy == "oracle",
     };
     let title = if opts.oracle { "HPSG simulated cell — scripted oracle policy" } else { "HPSG simulated cell" };
-    let result = finish(&opts, title);
+    let result = finish(&opts, title, &scenario);
     twin.finish();
     result
 }
@@ -313,5 +315,5 @@ pub fn run_real(args: RunArgs) -> anyhow::Result<ExitCode> {
         progress: args.episodes > 1 && std::io::IsTerminal::is_terminal(&std::io::stderr()),
         oracle: false,
     };
-    finish(&opts, "HPSG cell run")
+    finish(&opts, "HPSG cell run", "")
 }

@@ -113,6 +113,7 @@ pub(super) fn render_html(
     for (label, value) in [
         ("model", &report.model),
         ("cell", &report.cell),
+        ("scene", &report.scene),
         ("devices", &report.devices),
         ("started", &report.started_utc),
     ] {

@@ -11,6 +11,8 @@ pub(super) struct JsonReport<'r> {
     title: &'r str,
     model: &'r str,
     cell: &'r str,
+    #[serde(skip_serializing_if = "str::is_empty")]
+    scene: &'r str,
     devices: &'r str,
     started_utc: &'r str,
     wall_s: f64,
@@ -44,6 +46,7 @@ pub(super) fn json_document(report: &RunReport, summary: &RunSummary) -> serde_j
         title: &report.title,
         model: &report.model,
         cell: &report.cell,
+        scene: &report.scene,
         devices: &report.devices,
         started_utc: &report.started_utc,
         wall_s: report.wall_s,

@@ -75,6 +75,9 @@ pub struct RunReport<'a> {
     pub model: String,
     /// Cell file or description.
     pub cell: String,
+    /// The twin's object scenario (`blocks10`, `daily`, `objects:DIR`, ...); empty on a
+    /// real cell, whose scene is whatever is on its table.
+    pub scene: String,
     /// The devices the run drove, and whether they know the ground truth (a real cell
     /// says it has none: its ground-truth metrics are n/a, never estimated).
     pub devices: String,

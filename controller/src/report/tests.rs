@@ -284,6 +284,7 @@ fn report<'a>(e: &'a [EpisodeRecord], a: &'a [AttemptRecord], s: &'a [StageSumma
         title: "hpsg sim <test> & co".into(),
         model: "reference.onnx".into(),
         cell: "cells/sim.toml".into(),
+        scene: "blocks10".into(),
         devices: "the MuJoCo twin <link> & co".into(),
         started_utc: "2025-01-01T00:00:00Z".into(),
         wall_s: 12.5,
