@@ -41,12 +41,7 @@ pub fn eval_in_chunks(
         let n = chunk.min(episodes - done);
         let seed = first_seed + done;
         let dir = chunk_dir(out, seed, n);
-        let reused = std::fs::read(dir.join("eval.json"))
-            .ok()
-            .and_then(|b| serde_json::from_slice::<ChunkRecord>(&b).ok())
-            .filter(|r| r.model_sha256 == model_hash && r.eval.episodes == n && r.eval.first_seed == seed)
-            .map(|r| r.eval);
-        let e = match reused {
+        let e = match reusable(&dir, &model_hash, scenario, seed, n) {
             Some(e) => {
                 tracing::info!(first_seed = seed, episodes = n, "evaluation chunk reused");
                 e
@@ -71,6 +66,52 @@ pub fn eval_in_chunks(
     merged.command =
         format!("{} chunks of <= {chunk} episodes: {}", parts.len(), parts.first().map_or("", |p| p.command.as_str()));
     Ok(merged)
+}
+
+/// The evaluation of the chunks already done, from the first one on as long as they are
+/// consecutive (`None` when the first is not done): the part of an evaluation in progress
+/// that a table can show as partial.
+pub fn finished_prefix(
+    model: &Path,
+    scenario: &str,
+    episodes: u64,
+    first_seed: u64,
+    chunk: u64,
+    out: &Path,
+) -> Result<Option<ControllerEval>, TrainError> {
+    let model_hash = file_sha256(model)?;
+    let mut parts = Vec::new();
+    let mut done = 0;
+    while done < episodes && chunk > 0 {
+        let n = chunk.min(episodes - done);
+        let seed = first_seed + done;
+        match reusable(&chunk_dir(out, seed, n), &model_hash, scenario, seed, n) {
+            Some(e) => parts.push(e),
+            None => break,
+        }
+        done += n;
+    }
+    if parts.is_empty() {
+        return Ok(None);
+    }
+    let mut merged = merge(&parts)?;
+    merged.model = model.display().to_string();
+    merged.report = out.join("chunks");
+    Ok(Some(merged))
+}
+
+/// The chunk in `dir` if it is the evaluation of this model (by hash), scenario and seeds.
+fn reusable(dir: &Path, model_hash: &str, scenario: &str, seed: u64, n: u64) -> Option<ControllerEval> {
+    std::fs::read(dir.join("eval.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<ChunkRecord>(&b).ok())
+        .filter(|r| {
+            r.model_sha256 == model_hash
+                && r.eval.episodes == n
+                && r.eval.first_seed == seed
+                && r.eval.scenario == scenario
+        })
+        .map(|r| r.eval)
 }
 
 /// A chunk's `eval.json`: the evaluation and the hash of the model it evaluated.

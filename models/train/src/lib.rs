@@ -47,6 +47,7 @@ pub mod kl;
 pub mod learner;
 pub mod net;
 pub mod pairs;
+pub mod rates;
 pub mod replay;
 pub mod reward;
 pub mod reward_model;
@@ -57,5 +58,6 @@ pub mod schedule;
 pub mod sim_env;
 pub mod synthetic_prefs;
 pub mod table1;
+pub mod table2;
 
 pub use crate::error::TrainError;

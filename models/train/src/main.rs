@@ -9,6 +9,7 @@
 //! hpsg-train reward --pairs runs/prefs/pairs --init runs/x/checkpoints/step-00019000 --out runs/rm
 //! hpsg-train finetune --reward wsr --rm runs/rm/reward-model.onnx --init CK --steps 2000 --out runs/wsr
 //! hpsg-train table1 --init CK --rm runs/rm/reward-model.onnx --out runs/table1
+//! hpsg-train table2 --out runs/table2 [--table1 docs/table1]   # Table II: 3 domains x 3 rows
 //! ```
 
 use std::path::PathBuf;
@@ -18,6 +19,7 @@ use clap::{Parser, Subcommand};
 
 mod prefs_cli;
 mod stage3_cli;
+mod table2_cli;
 use hpsg_sim::env::AttemptExecution;
 use hpsg_train::reward::RewardKind;
 use hpsg_train::run::{EnvSpec, RunConfig, Trainer};
@@ -179,6 +181,9 @@ enum Command {
     /// The paper's Table I: fine-tune and evaluate all six rewards with one budget (each
     /// row a resumable run directory), and write the table and curves.
     Table1(stage3_cli::Table1Args),
+    /// The paper's Table II: the Binary, RM-only and WSR policies on 30 blocks and the
+    /// held-out dexnet and daily objects, 300 episodes per cell (resumable, in chunks).
+    Table2(table2_cli::Table2Args),
 }
 
 /// Network shape.
@@ -381,6 +386,7 @@ fn main() -> Result<()> {
         Command::Reward(args) => stage3_cli::run_reward(args)?,
         Command::Finetune(args) => stage3_cli::run_finetune(args)?,
         Command::Table1(args) => stage3_cli::run_table1(args)?,
+        Command::Table2(args) => table2_cli::run(args)?,
     }
     Ok(())
 }

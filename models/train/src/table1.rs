@@ -37,6 +37,10 @@ use crate::digest::file_sha256;
 use crate::error::TrainError;
 use crate::eval::{ControllerEval, write_eval};
 use crate::eval_chunks::eval_in_chunks;
+use crate::rates::{
+    HTML_METRIC_HEADER, HTML_STYLE, MD_METRIC_ALIGN, MD_METRIC_HEADER, PaperRates, RateIntervals, html_metric_cells,
+    md_metric_cells,
+};
 
 /// Episodes per `hpsg sim` call of a row's evaluation (`crate::eval_chunks`): an
 /// interrupted evaluation loses at most this many.
@@ -49,7 +53,7 @@ use crate::run::{
 
 /// The paper's Table I: (grasp success %, completion %, collision %; 300 simulated
 /// episodes each). The one copy of these numbers (evaluation reports read them too).
-pub fn paper_row(kind: RewardKind) -> (f64, f64, f64) {
+pub fn paper_row(kind: RewardKind) -> PaperRates {
     match kind {
         RewardKind::Binary => (84.90, 99.00, 11.94),
         RewardKind::BinaryCollision => (56.79, 52.33, 9.21),
@@ -110,13 +114,10 @@ pub struct Table1Row {
     /// The controller's evaluation.
     pub eval: ControllerEval,
     /// 95 % Wilson intervals of success, completion and collision, percent.
-    pub success_ci: (f64, f64),
-    /// Completion's interval.
-    pub completion_ci: (f64, f64),
-    /// Collision's interval.
-    pub collision_ci: (f64, f64),
+    #[serde(flatten)]
+    pub intervals: RateIntervals,
     /// The paper's figures.
-    pub paper: (f64, f64, f64),
+    pub paper: PaperRates,
 }
 
 /// `table1.json`.
@@ -128,19 +129,6 @@ pub struct Table1 {
     pub rows: Vec<Table1Row>,
     /// Rows not finished yet.
     pub missing: Vec<RewardKind>,
-}
-
-/// The 95 % Wilson score interval of `k` successes in `n` trials, percent.
-pub fn wilson_95(k: u64, n: u64) -> (f64, f64) {
-    if n == 0 {
-        return (0.0, 100.0);
-    }
-    let (z, n_f) = (1.959_963_984_540_054_f64, n as f64);
-    let p = k as f64 / n_f;
-    let denom = 1.0 + z * z / n_f;
-    let centre = (p + z * z / (2.0 * n_f)) / denom;
-    let half = z * (p * (1.0 - p) / n_f + z * z / (4.0 * n_f * n_f)).sqrt() / denom;
-    (100.0 * (centre - half).max(0.0), 100.0 * (centre + half).min(1.0))
 }
 
 /// The directory of a row.
@@ -276,18 +264,7 @@ pub fn collect(plan: &Table1Plan, out: &Path) -> Table1 {
     for kind in RewardKind::ALL {
         match finished_eval(out, kind, plan) {
             Some(eval) => {
-                let count = |rate: f64, n: u64| (rate * n as f64).round() as u64;
-                let success_ci = wilson_95(count(eval.grasp_success_rate, eval.attempts), eval.attempts);
-                let completion_ci = wilson_95(count(eval.completion_rate, eval.episodes), eval.episodes);
-                let collision_ci = wilson_95(count(eval.collision_rate, eval.attempts), eval.attempts);
-                rows.push(Table1Row {
-                    reward: kind,
-                    eval,
-                    success_ci,
-                    completion_ci,
-                    collision_ci,
-                    paper: paper_row(kind),
-                });
+                rows.push(Table1Row { reward: kind, intervals: RateIntervals::of(&eval), eval, paper: paper_row(kind) })
             }
             None => missing.push(kind),
         }
@@ -313,30 +290,19 @@ fn budget_text(plan: &Table1Plan) -> String {
 
 /// Writes `table1.md`, `table1.html` and `table1.json`.
 pub fn write_table(t: &Table1, out: &Path) -> Result<(), TrainError> {
-    let pct = |v: f64| format!("{:.2}", 100.0 * v);
-    let ci = |c: (f64, f64)| format!("{:.1}–{:.1}", c.0, c.1);
     let mut md = format!("# Table I in the twin\n\n{}\n\n", budget_text(&t.plan));
-    md.push_str("| reward | grasp success % | (95 % CI) | paper | completion % | (95 % CI) | paper | collision % | (95 % CI) | paper | attempts |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    md.push_str(&format!("| reward | {MD_METRIC_HEADER}\n|---|{MD_METRIC_ALIGN}\n"));
     let mut html = format!(
-        "<!doctype html><html><head><meta charset=\"utf-8\"><title>Table I</title><style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}}td:first-child,th:first-child{{text-align:left}}.ci{{color:#777;font-size:85%}}</style></head><body><h1>Table I in the twin</h1><p>{}</p><table><tr><th>reward</th><th>grasp success %</th><th>paper</th><th>completion %</th><th>paper</th><th>collision %</th><th>paper</th><th>attempts</th></tr>",
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>Table I</title><style>{HTML_STYLE}</style></head><body><h1>Table I in the twin</h1><p>{}</p><table><tr><th>reward</th>{HTML_METRIC_HEADER}</tr>",
         budget_text(&t.plan).replace('`', "")
     );
     for r in &t.rows {
-        let e = &r.eval;
-        // (value, interval) per metric, the paper's figure beside each.
-        let cells = [
-            (pct(e.grasp_success_rate), ci(r.success_ci), r.paper.0),
-            (pct(e.completion_rate), ci(r.completion_ci), r.paper.1),
-            (pct(e.collision_rate), ci(r.collision_ci), r.paper.2),
-        ];
-        md.push_str(&format!("| {} |", r.reward.paper_name()));
-        html.push_str(&format!("<tr><td>{}</td>", r.reward.paper_name()));
-        for (value, interval, paper) in &cells {
-            md.push_str(&format!(" {value} | {interval} | {paper:.2} |"));
-            html.push_str(&format!("<td>{value} <span class=ci>({interval})</span></td><td>{paper:.2}</td>"));
-        }
-        md.push_str(&format!(" {} |\n", e.attempts));
-        html.push_str(&format!("<td>{}</td></tr>", e.attempts));
+        md.push_str(&format!("| {} |{}", r.reward.paper_name(), md_metric_cells(&r.eval, &r.intervals, r.paper)));
+        html.push_str(&format!(
+            "<tr><td>{}</td>{}",
+            r.reward.paper_name(),
+            html_metric_cells(&r.eval, &r.intervals, r.paper)
+        ));
     }
     if !t.missing.is_empty() {
         let names: Vec<&str> = t.missing.iter().map(|k| k.paper_name()).collect();
@@ -420,15 +386,5 @@ mod tests {
         assert!(!plan().same_budget(&Table1Plan { init_sha256: "33".into(), ..plan() }));
         assert!(!plan().same_budget(&Table1Plan { reward_model_sha256: "33".into(), ..plan() }));
         assert!(!plan().same_budget(&Table1Plan { steps: 999, ..plan() }));
-    }
-
-    #[test]
-    fn wilson_interval_matches_a_textbook_value() {
-        // Newcombe (1998), Table I, example 81/263: the Wilson score interval 0.2553–0.3662.
-        let (lo, hi) = wilson_95(81, 263);
-        assert!((lo - 25.53).abs() < 0.01 && (hi - 36.62).abs() < 0.01, "{lo} {hi}");
-        assert_eq!(wilson_95(0, 0), (0.0, 100.0));
-        let (lo, hi) = wilson_95(10, 10);
-        assert!(hi > 99.999 && hi <= 100.0 && (lo - 72.25).abs() < 0.01, "{lo} {hi}");
     }
 }
