@@ -187,7 +187,7 @@ impl Calibration {
     /// Reads and validates a calibration file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, CalibError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| CalibError::Io { path: path.into(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|error| CalibError::Io { path: path.into(), error })?;
         Self::parse(&text, path)
     }
 
@@ -324,8 +324,8 @@ impl Calibration {
                             }
                         }
                     }
-                    if !ok && let Some(source) = first_err {
-                        return Err(CalibError::Unreachable { x, y, z, yaw_deg: yaw.to_degrees(), source });
+                    if !ok && let Some(error) = first_err {
+                        return Err(CalibError::Unreachable { x, y, z, yaw_deg: yaw.to_degrees(), error });
                     }
                 }
             }
@@ -472,8 +472,7 @@ fn check_distortion(camera: &CameraModel) -> Result<(), CalibError> {
 fn pose_from(key: &'static str, p: &PoseSection) -> Result<Isometry3<f64>, CalibError> {
     let rotation = match (&p.rotation_matrix, &p.rotation_vector_rad) {
         (Some(m), None) => {
-            let r =
-                rotation_from_matrix(m, ROTATION_TOLERANCE).map_err(|source| CalibError::Rotation { key, source })?;
+            let r = rotation_from_matrix(m, ROTATION_TOLERANCE).map_err(|error| CalibError::Rotation { key, error })?;
             UnitQuaternion::from_rotation_matrix(&r)
         }
         (None, Some(v)) => UnitQuaternion::from_scaled_axis(Vector3::from(*v)),
@@ -510,7 +509,7 @@ fn grasp_from(g: &GraspSection, w: &Workspace, env: &SafetyEnvelope) -> Result<G
 
 fn tool_from(tcp: &UrPose) -> Result<Isometry3<f64>, CalibError> {
     let iso =
-        tcp.to_isometry().map_err(|source: GeometryError| CalibError::Rotation { key: "tool.tcp_offset", source })?;
+        tcp.to_isometry().map_err(|error: GeometryError| CalibError::Rotation { key: "tool.tcp_offset", error })?;
     let len = iso.translation.vector.norm();
     // A 2F-85 with coupling is ~0.15-0.175 m; beyond 0.4 m it is not a gripper but a typo
     // (mm for m) that would drive the flange 0.4 m off the intended point.
@@ -529,7 +528,7 @@ fn robot_from(r: &RobotSection) -> Result<UrParams, CalibError> {
         return Ok(params);
     };
     let limits = JointLimits::new(deg.map(|l| l[0].to_radians()), deg.map(|l| l[1].to_radians()))
-        .map_err(|source| CalibError::Robot { key: "robot.joint_limits_deg", source })?;
+        .map_err(|error| CalibError::Robot { key: "robot.joint_limits_deg", error })?;
     Ok(params.with_limits(limits))
 }
 
@@ -686,6 +685,15 @@ pub(crate) mod tests {
             e.starts_with("camera.base_from_camera: rotation matrix is not orthonormal: max |R^T R - I| = 1.000e-2"),
             "{e}"
         );
+        // The whole chain, as `{:#}` of anyhow prints it, states the cause once.
+        let error = Calibration::from_toml_str(&edited("[0.0, -1.0, 0.0],", "[0.0, -1.0, 0.01],")).unwrap_err();
+        let mut chain = error.to_string();
+        let mut source = std::error::Error::source(&error);
+        while let Some(s) = source {
+            chain.push_str(&format!(": {s}"));
+            source = s.source();
+        }
+        assert_eq!(chain.matches("not orthonormal").count(), 1, "{chain}");
         let e = err("[0.0, -1.0, 0.0],", "[0.0, 1.0, 0.0],");
         assert_eq!(
             e,

@@ -121,8 +121,8 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
         .with_context(|| format!("loading calibration {}", opts.cell.calibration_path.display()))?;
     // Fault "model refused": the model is checked before anything moves.
     let runtime = RuntimeConfig { intra_threads: file.policy.intra_threads, ..RuntimeConfig::default() };
-    let pipeline = Pipeline::load(&opts.cell.model_path, ModelKind::Policy, &runtime)
-        .with_context(|| format!("model {} refused", opts.cell.model_path.display()))?;
+    // (Its errors name the model and the rule.)
+    let pipeline = Pipeline::load(&opts.cell.model_path, ModelKind::Policy, &runtime)?;
     tracing::info!(model = %opts.cell.model_path.display(), "model accepted");
 
     // The devices, chosen once from the typed cell file; everything after runs the same

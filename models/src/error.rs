@@ -141,17 +141,17 @@ impl fmt::Display for DylibSource {
     }
 }
 
-/// Errors of the loading, running and tooling APIs.
+/// Errors of the loading, running and tooling APIs. Each message states its cause once, in
+/// the message itself (no `source()`), so a printer of the whole chain never repeats it.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     /// The model file could not be read (missing, permissions, ...).
-    #[error("cannot read model file {path}: {source} (contract rule `file-readable`)")]
+    #[error("cannot read model file {path}: {error} (contract rule `file-readable`)")]
     Unreadable {
         /// The file.
         path: PathBuf,
         /// The OS error.
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The model breaks the contract and is refused.
     #[error("model {path} refused: {violation}")]
@@ -159,7 +159,6 @@ pub enum ModelError {
         /// The model (a file path, or `<memory:LABEL>` for in-memory models).
         path: PathBuf,
         /// The first rule broken.
-        #[source]
         violation: ContractViolation,
     },
     /// The ONNX Runtime library could not be loaded or initialised.
@@ -173,15 +172,14 @@ pub enum ModelError {
         reason: String,
     },
     /// An ONNX Runtime call failed on a model that had passed the contract checks.
-    #[error("ONNX Runtime failed to {action} for model {path}: {source}")]
+    #[error("ONNX Runtime failed to {action} for model {path}: {error}")]
     Runtime {
         /// The model.
         path: PathBuf,
         /// What we were doing ("run inference", "allocate the input tensor", ...).
         action: &'static str,
         /// The runtime's error.
-        #[source]
-        source: ort::Error,
+        error: ort::Error,
     },
     /// The heightmap handed to the pipeline does not have the contract's geometry.
     #[error("heightmap rejected: {0}")]

@@ -46,7 +46,7 @@ pub struct ContractReport {
 
 /// Inspects a model file.
 pub fn inspect(path: &Path) -> Result<ContractReport, ModelError> {
-    let bytes = std::fs::read(path).map_err(|source| ModelError::Unreadable { path: path.to_owned(), source })?;
+    let bytes = std::fs::read(path).map_err(|error| ModelError::Unreadable { path: path.to_owned(), error })?;
     inspect_bytes(&bytes, path)
 }
 

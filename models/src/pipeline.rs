@@ -69,7 +69,7 @@ impl Pipeline {
     /// Loads a model file, refusing it if it breaks the contract or is not of
     /// `expected_kind`, and warms it up.
     pub fn load(path: &Path, expected_kind: ModelKind, config: &RuntimeConfig) -> Result<Self, ModelError> {
-        let bytes = std::fs::read(path).map_err(|source| ModelError::Unreadable { path: path.to_owned(), source })?;
+        let bytes = std::fs::read(path).map_err(|error| ModelError::Unreadable { path: path.to_owned(), error })?;
         Self::from_bytes(&bytes, path, expected_kind, config)
     }
 
@@ -77,7 +77,7 @@ impl Pipeline {
     /// maps: the same pipeline), refusing it only if it breaks the contract. For tools that
     /// show any model (`hpsg model run`); the cell loads with [`Pipeline::load`].
     pub fn load_any(path: &Path, config: &RuntimeConfig) -> Result<Self, ModelError> {
-        let bytes = std::fs::read(path).map_err(|source| ModelError::Unreadable { path: path.to_owned(), source })?;
+        let bytes = std::fs::read(path).map_err(|error| ModelError::Unreadable { path: path.to_owned(), error })?;
         Self::from_bytes_of(&bytes, path, None, config)
     }
 

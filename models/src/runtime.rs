@@ -166,7 +166,7 @@ impl OrtRunner {
             .map_err(|violation| ModelError::Refused { path: label.to_owned(), violation })?;
         let rt = |action: &'static str| {
             let label = label.to_owned();
-            move |source| ModelError::Runtime { path: label, action, source }
+            move |error| ModelError::Runtime { path: label, action, error }
         };
         let allocator = Allocator::default();
         let input = Tensor::<f32>::new(&allocator, contract.input_shape()).map_err(rt("allocate the input tensor"))?;
@@ -188,11 +188,11 @@ impl OrtRunner {
         let outputs = self
             .session
             .run_with_options(ort::inputs![&self.input], &self.options)
-            .map_err(|source| ModelError::Runtime { path: self.label.clone(), action: "run inference", source })?;
-        let (_, data) = outputs[0].try_extract_tensor::<f32>().map_err(|source| ModelError::Runtime {
+            .map_err(|error| ModelError::Runtime { path: self.label.clone(), action: "run inference", error })?;
+        let (_, data) = outputs[0].try_extract_tensor::<f32>().map_err(|error| ModelError::Runtime {
             path: self.label.clone(),
             action: "read the output tensor",
-            source,
+            error,
         })?;
         Ok(f(data))
     }

@@ -37,6 +37,14 @@ fn assert_refused(err: &ModelError, rule: Rule, needles: &[&str]) {
     for n in needles {
         assert!(msg.contains(n), "message does not mention {n:?}: {msg}");
     }
+    // The whole chain (what anyhow's `{:#}` prints) states the cause once.
+    let mut chain = msg.clone();
+    let mut source = std::error::Error::source(err);
+    while let Some(s) = source {
+        chain.push_str(&format!(": {s}"));
+        source = s.source();
+    }
+    assert_eq!(chain.matches(rule.id()).count(), 1, "the cause is repeated: {chain}");
 }
 
 fn set_meta(m: &mut ModelProto, key: &str, value: &str) {

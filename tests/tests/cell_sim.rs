@@ -68,6 +68,9 @@ fn a_model_that_breaks_the_contract_is_refused_before_anything_moves() {
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("broken.onnx") && stderr.contains("refused"), "{stderr}");
+    // The cause is stated once (it was printed twice, once per layer of the error chain).
+    assert_eq!(stderr.matches("refused").count(), 1, "{stderr}");
+    assert_eq!(stderr.matches("onnx-decodable").count(), 1, "{stderr}");
     // It failed before the twin started: no report, no twin log.
     assert!(!dir.path().join("report.json").exists());
     assert!(!stderr.contains("MuJoCo twin ready"), "{stderr}");

@@ -98,8 +98,7 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
     let calibration = Calibration::from_file(&cell.calibration_path)
         .with_context(|| format!("loading calibration {}", cell.calibration_path.display()))?;
     let runtime = RuntimeConfig { intra_threads: file.policy.intra_threads, ..RuntimeConfig::default() };
-    let pipeline = Pipeline::load(&cell.model_path, ModelKind::Policy, &runtime)
-        .with_context(|| format!("model {} refused", cell.model_path.display()))?;
+    let pipeline = Pipeline::load(&cell.model_path, ModelKind::Policy, &runtime)?;
     let mut camera = file.camera.clone();
     // The twin and its device link: held for the whole run, closed at the end (the twin
     // then exits).

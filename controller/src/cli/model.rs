@@ -67,7 +67,7 @@ fn load(file: &Path, threads: usize) -> anyhow::Result<Pipeline> {
 pub fn run(cmd: ModelCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         ModelCmd::Inspect { file } => {
-            let report = inspect(&file).with_context(|| format!("inspecting {}", file.display()))?;
+            let report = inspect(&file)?;
             println!("{}", serde_json::to_string_pretty(&report)?);
             if !report.accepted {
                 let v = report.violation.as_ref().map(|v| format!("{v:?}")).unwrap_or_default();

@@ -248,8 +248,8 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
         cell.file.episode.max_attempts = n;
     }
     // Fault "model refused": checked before the twin starts, nothing ever moves.
-    let report = hpsg_models::inspect::inspect(&cell.model_path)
-        .with_context(|| format!("model {} refused", cell.model_path.display()))?;
+    // (Its errors name the model and the rule.)
+    let report = hpsg_models::inspect::inspect(&cell.model_path)?;
     if let Some(v) = &report.violation {
         bail!("model {} refused: it breaks the model contract ({}: {})", cell.model_path.display(), v.rule, v.detail);
     }
