@@ -39,7 +39,8 @@ fn main() -> anyhow::Result<()> {
     println!("|---|---:|---:|---:|---:|---:|---:|---:|");
     for name in names {
         let scenario: Scenario = name.parse()?;
-        let (mut objects, mut cold, mut decompose, mut cached) = (String::from("-"), f64::NAN, f64::NAN, f64::NAN);
+        // Block scenes have no mesh set to load: their columns read "–".
+        let (mut objects, mut cold, mut decompose, mut cached) = (String::from("–"), None, None, None);
         if let Scenario::Domain { domain, split } = &scenario {
             let rule = domain.split_rule();
             let select = |stem: &str| rule.split_of(stem) == *split;
@@ -49,12 +50,12 @@ fn main() -> anyhow::Result<()> {
             let (params, fit) = (DecompositionParams::default(), FitRule::default());
             let t = Instant::now();
             let set = ObjectSet::load_selected(&dir, &select, &cache, &params, &fit)?;
-            cold = t.elapsed().as_secs_f64();
-            decompose = set.objects.iter().map(|o| o.decompose_s).sum();
+            cold = Some(t.elapsed().as_secs_f64());
+            decompose = Some(set.objects.iter().map(|o| o.decompose_s).sum::<f64>());
             objects = format!("{} ({})", set.objects.len(), set.skipped.len());
             let t = Instant::now();
             let again = ObjectSet::load_selected(&dir, &select, &cache, &params, &fit)?;
-            cached = t.elapsed().as_secs_f64();
+            cached = Some(t.elapsed().as_secs_f64());
             anyhow::ensure!(again.objects.iter().all(|o| o.cached), "the second load missed the cache");
         }
         let t = Instant::now();
@@ -69,8 +70,12 @@ fn main() -> anyhow::Result<()> {
         times.sort_by(f64::total_cmp);
         let median = times.get(times.len() / 2).copied().unwrap_or(f64::NAN);
         let max = times.last().copied().unwrap_or(f64::NAN);
+        let s = |v: Option<f64>| v.map_or_else(|| "–".to_owned(), |v| format!("{v:.2}"));
         println!(
-            "| {scenario} | {objects} | {cold:.2} | {decompose:.2} | {cached:.2} | {build:.2} | {median:.2} | {max:.2} |"
+            "| {scenario} | {objects} | {} | {} | {} | {build:.2} | {median:.2} | {max:.2} |",
+            s(cold),
+            s(decompose),
+            s(cached)
         );
     }
     Ok(())

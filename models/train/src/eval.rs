@@ -25,6 +25,10 @@ use crate::run::EvalMetrics;
 pub struct ControllerEval {
     pub model: String,
     pub scenario: String,
+    /// The episode's attempt limit when the evaluation set one (`hpsg sim --max-attempts`);
+    /// `None`: the cell file's (the paper's 30).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_attempts: Option<u32>,
     pub first_seed: u64,
     pub episodes: u64,
     pub attempts: u64,
@@ -66,12 +70,14 @@ pub fn default_hpsg_binary() -> Option<PathBuf> {
     candidate.is_file().then_some(candidate)
 }
 
-/// Runs `hpsg sim` with `model` for `episodes` episodes from `first_seed` on `scenario`;
-/// the controller's report goes to `out/controller/`.
+/// Runs `hpsg sim` with `model` for `episodes` episodes from `first_seed` on `scenario`
+/// (with `max_attempts` per episode, else the cell file's); the controller's report goes
+/// to `out/controller/`.
 pub fn eval_with_controller(
     hpsg: &Path,
     model: &Path,
     scenario: &str,
+    max_attempts: Option<u32>,
     episodes: u64,
     first_seed: u64,
     out: &Path,
@@ -85,9 +91,11 @@ pub fn eval_with_controller(
     cmd.arg("sim")
         .args(["--episodes", &episodes.to_string(), "--seed", &first_seed.to_string(), "--scenario", scenario])
         .arg("--model")
-        .arg(model)
-        .arg("--out")
-        .arg(&report_dir);
+        .arg(model);
+    if let Some(n) = max_attempts {
+        cmd.args(["--max-attempts", &n.to_string()]);
+    }
+    cmd.arg("--out").arg(&report_dir);
     let shown = format!("{cmd:?}").replace('"', "");
     tracing::info!(command = %shown, "evaluating through the controller");
     let started = std::time::Instant::now();
@@ -112,6 +120,7 @@ pub fn eval_with_controller(
     Ok(ControllerEval {
         model: model.display().to_string(),
         scenario: scenario.to_owned(),
+        max_attempts,
         first_seed,
         episodes: s["episodes"].as_u64().unwrap_or(0),
         attempts: s["attempts"].as_u64().unwrap_or(0),
@@ -256,6 +265,7 @@ mod tests {
         let e = ControllerEval {
             model: "m.onnx".into(),
             scenario: "blocks10".into(),
+            max_attempts: None,
             first_seed: 1000,
             episodes: 100,
             attempts: 1500,

@@ -26,6 +26,7 @@ pub fn eval_in_chunks(
     hpsg: &Path,
     model: &Path,
     scenario: &str,
+    max_attempts: Option<u32>,
     episodes: u64,
     first_seed: u64,
     chunk: u64,
@@ -41,14 +42,14 @@ pub fn eval_in_chunks(
         let n = chunk.min(episodes - done);
         let seed = first_seed + done;
         let dir = chunk_dir(out, seed, n);
-        let e = match reusable(&dir, &model_hash, scenario, seed, n) {
+        let e = match reusable(&dir, &model_hash, scenario, max_attempts, seed, n) {
             Some(e) => {
                 tracing::info!(first_seed = seed, episodes = n, "evaluation chunk reused");
                 e
             }
             None => {
                 let _ = std::fs::remove_dir_all(&dir);
-                let e = eval_with_controller(hpsg, model, scenario, n, seed, &dir)?;
+                let e = eval_with_controller(hpsg, model, scenario, max_attempts, n, seed, &dir)?;
                 // The record names the model by hash, so a retrained model is evaluated again.
                 write_eval(&e, &dir)?;
                 let record = ChunkRecord { model_sha256: model_hash.clone(), eval: e.clone() };
@@ -74,6 +75,7 @@ pub fn eval_in_chunks(
 pub fn finished_prefix(
     model: &Path,
     scenario: &str,
+    max_attempts: Option<u32>,
     episodes: u64,
     first_seed: u64,
     chunk: u64,
@@ -85,7 +87,7 @@ pub fn finished_prefix(
     while done < episodes && chunk > 0 {
         let n = chunk.min(episodes - done);
         let seed = first_seed + done;
-        match reusable(&chunk_dir(out, seed, n), &model_hash, scenario, seed, n) {
+        match reusable(&chunk_dir(out, seed, n), &model_hash, scenario, max_attempts, seed, n) {
             Some(e) => parts.push(e),
             None => break,
         }
@@ -100,8 +102,16 @@ pub fn finished_prefix(
     Ok(Some(merged))
 }
 
-/// The chunk in `dir` if it is the evaluation of this model (by hash), scenario and seeds.
-fn reusable(dir: &Path, model_hash: &str, scenario: &str, seed: u64, n: u64) -> Option<ControllerEval> {
+/// The chunk in `dir` if it is the evaluation of this model (by hash), scenario, attempt
+/// limit and seeds.
+fn reusable(
+    dir: &Path,
+    model_hash: &str,
+    scenario: &str,
+    max_attempts: Option<u32>,
+    seed: u64,
+    n: u64,
+) -> Option<ControllerEval> {
     std::fs::read(dir.join("eval.json"))
         .ok()
         .and_then(|b| serde_json::from_slice::<ChunkRecord>(&b).ok())
@@ -110,6 +120,7 @@ fn reusable(dir: &Path, model_hash: &str, scenario: &str, seed: u64, n: u64) -> 
                 && r.eval.episodes == n
                 && r.eval.first_seed == seed
                 && r.eval.scenario == scenario
+                && r.eval.max_attempts == max_attempts
         })
         .map(|r| r.eval)
 }
@@ -139,10 +150,11 @@ pub fn merge(parts: &[ControllerEval]) -> Result<ControllerEval, TrainError> {
     let mut wall_s = 0.0;
     let mut expected_seed = first.first_seed;
     for p in parts {
-        if p.first_seed != expected_seed || p.scenario != first.scenario {
+        if p.first_seed != expected_seed || p.scenario != first.scenario || p.max_attempts != first.max_attempts {
             return Err(TrainError::Config(format!(
-                "chunks are not consecutive: one starts at seed {} on {}, expected {expected_seed} on {}",
-                p.first_seed, p.scenario, first.scenario
+                "chunks are not consecutive: one starts at seed {} on {} (attempt limit {:?}), expected {expected_seed} \
+                 on {} ({:?})",
+                p.first_seed, p.scenario, p.max_attempts, first.scenario, first.max_attempts
             )));
         }
         expected_seed += p.episodes;
@@ -172,6 +184,7 @@ pub fn merge(parts: &[ControllerEval]) -> Result<ControllerEval, TrainError> {
     Ok(ControllerEval {
         model: first.model.clone(),
         scenario: first.scenario.clone(),
+        max_attempts: first.max_attempts,
         first_seed: first.first_seed,
         episodes,
         attempts,
@@ -199,6 +212,7 @@ mod tests {
         ControllerEval {
             model: "m".into(),
             scenario: "blocks10".into(),
+            max_attempts: None,
             first_seed,
             episodes,
             attempts,

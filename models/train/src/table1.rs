@@ -231,8 +231,16 @@ pub fn run_table1(
                 export_checkpoint(&ck, &model)?;
             }
         }
-        let chunked =
-            eval_in_chunks(hpsg, &model, &plan.scenario, plan.episodes, plan.first_seed, EVAL_CHUNK, &dir.join("eval"));
+        let chunked = eval_in_chunks(
+            hpsg,
+            &model,
+            &plan.scenario,
+            None,
+            plan.episodes,
+            plan.first_seed,
+            EVAL_CHUNK,
+            &dir.join("eval"),
+        );
         let eval = match chunked {
             Ok(e) => e,
             // Ctrl-C reaches the controller too: it ends its attempt and writes its report;

@@ -38,6 +38,16 @@ use crate::table1::EVAL_CHUNK;
 
 /// The domains of Table II, in the paper's order (`hpsg sim --scenario` names).
 pub const DOMAINS: [&str; 3] = ["blocks30", "dexnet", "daily"];
+/// Attempts an episode may take per object in the scene: the paper's 30 for blocks10's 10
+/// objects, kept per object so that 30 blocks can be cleared at all (the paper reports a
+/// 76 % completion on 30 blocks, impossible within 30 attempts at its 65 % success).
+pub const ATTEMPTS_PER_OBJECT: u32 = 3;
+
+/// The attempt limit of a domain's episodes.
+pub fn max_attempts(domain: &str) -> u32 {
+    ATTEMPTS_PER_OBJECT * if domain == "blocks30" { 30 } else { 10 }
+}
+
 /// The rows of Table II, in the paper's order.
 pub const ROWS: [RewardKind; 3] = [RewardKind::Binary, RewardKind::RmOnly, RewardKind::Wsr];
 
@@ -173,7 +183,8 @@ pub fn run_table2(
                 Err(std::fs::TryLockError::Error(e)) => return Err(TrainError::io(&lock_path, e)),
             }
             let eval = dir.join("eval");
-            match eval_in_chunks(hpsg, &model.path, domain, plan.episodes, plan.first_seed, EVAL_CHUNK, &eval) {
+            let limit = Some(max_attempts(domain));
+            match eval_in_chunks(hpsg, &model.path, domain, limit, plan.episodes, plan.first_seed, EVAL_CHUNK, &eval) {
                 Ok(e) => write_eval(&e, &eval)?,
                 Err(_) if stopped() => {
                     tracing::warn!(domain, row = model.reward.name(), "evaluation interrupted; run again to go on");
@@ -194,7 +205,9 @@ pub fn collect(plan: &Table2Plan, out: &Path) -> Result<Table2, TrainError> {
     for domain in DOMAINS {
         for model in &plan.models {
             let eval_dir = cell_dir(out, domain, model.reward).join("eval");
-            let done = finished_prefix(&model.path, domain, plan.episodes, plan.first_seed, EVAL_CHUNK, &eval_dir)?;
+            let limit = Some(max_attempts(domain));
+            let done =
+                finished_prefix(&model.path, domain, limit, plan.episodes, plan.first_seed, EVAL_CHUNK, &eval_dir)?;
             match (done, paper_cell(domain, model.reward)) {
                 (Some(eval), Some(paper)) => cells.push(Table2Cell {
                     domain: domain.to_owned(),
@@ -221,9 +234,10 @@ fn plan_text(plan: &Table2Plan) -> String {
         .collect();
     format!(
         "The blocks10 policies ({}), without any further training, over {} episodes per domain (seeds {}..{}) through \
-         `hpsg sim`, greedy, judged by the simulator's ground truth. dexnet and daily draw 10 objects per scene from \
-         the held-out side of each set's split (sim-hal/src/domains.rs). Intervals: 95 % Wilson, over attempts \
-         (success, collision) or episodes (completion).",
+         `hpsg sim`, greedy, judged by the simulator's ground truth, {ATTEMPTS_PER_OBJECT} attempts per object at \
+         most (90 on blocks30, 30 on the others). dexnet and daily draw 10 objects per scene from the held-out side \
+         of each set's split (sim-hal/src/domains.rs). Intervals: 95 % Wilson, over attempts (success, collision) or \
+         episodes (completion).",
         models.join(", "),
         plan.episodes,
         plan.first_seed,
@@ -318,7 +332,8 @@ mod tests {
             std::fs::create_dir_all(&d).unwrap();
             let sha = &plan.models.iter().find(|m| m.reward == reward).unwrap().sha256;
             let rec = serde_json::json!({
-                "model_sha256": sha, "model": "m", "scenario": domain, "first_seed": first, "episodes": 25,
+                "model_sha256": sha, "model": "m", "scenario": domain, "max_attempts": max_attempts(domain),
+                "first_seed": first, "episodes": 25,
                 "attempts": 100, "grasp_success_rate": successes / 100.0, "completion_rate": 0.4,
                 "collision_rate": 0.1, "faults": {}, "wall_s": 1.0, "command": "c", "report": "r"
             });

@@ -12,10 +12,10 @@ use hpsg_train::table2::{DOMAINS, ROWS, Table2Plan, run_table2};
 pub struct Table2Args {
     #[arg(long)]
     out: PathBuf,
-    /// The Table I run whose Binary, RM-only and WSR models are evaluated
-    /// (`<dir>/<row>/model.onnx`); --binary, --rm-only and --wsr override single rows.
-    #[arg(long, default_value = "docs/table1")]
-    table1: PathBuf,
+    /// The folder of the shipped Table I models whose Binary, RM-only and WSR rows are
+    /// evaluated (`<dir>/<row>.onnx`); --binary, --rm-only and --wsr override single rows.
+    #[arg(long, default_value = "models/shipped/table1")]
+    models: PathBuf,
     #[arg(long)]
     binary: Option<PathBuf>,
     #[arg(long)]
@@ -55,7 +55,7 @@ pub fn run(a: Table2Args) -> Result<()> {
         }
     }
     let pick = |explicit: Option<PathBuf>, kind: RewardKind| -> Result<PathBuf> {
-        let p = explicit.unwrap_or_else(|| a.table1.join(kind.name()).join("model.onnx"));
+        let p = explicit.unwrap_or_else(|| a.models.join(format!("{}.onnx", kind.name())));
         p.canonicalize().with_context(|| format!("the {} model {}", kind.paper_name(), p.display()))
     };
     let paths = [
