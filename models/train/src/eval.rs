@@ -63,6 +63,23 @@ pub struct ControllerEval {
     pub report: PathBuf,
 }
 
+/// Which episodes an evaluation runs: `episodes` scenes of `scenario` from seed
+/// `first_seed` on, each with `max_attempts` attempts at most (`None`: the cell file's).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeSet<'a> {
+    pub scenario: &'a str,
+    pub max_attempts: Option<u32>,
+    pub first_seed: u64,
+    pub episodes: u64,
+}
+
+impl<'a> EpisodeSet<'a> {
+    /// `episodes` episodes of `scenario` from `first_seed`, with the cell's attempt limit.
+    pub fn new(scenario: &'a str, first_seed: u64, episodes: u64) -> Self {
+        Self { scenario, max_attempts: None, first_seed, episodes }
+    }
+}
+
 /// The `hpsg` binary next to this one (both are built into the same `target/` folder).
 pub fn default_hpsg_binary() -> Option<PathBuf> {
     let exe = std::env::current_exe().ok()?;
@@ -70,18 +87,15 @@ pub fn default_hpsg_binary() -> Option<PathBuf> {
     candidate.is_file().then_some(candidate)
 }
 
-/// Runs `hpsg sim` with `model` for `episodes` episodes from `first_seed` on `scenario`
-/// (with `max_attempts` per episode, else the cell file's); the controller's report goes
+/// Runs `hpsg sim` with `model` over the episodes of `set`; the controller's report goes
 /// to `out/controller/`.
 pub fn eval_with_controller(
     hpsg: &Path,
     model: &Path,
-    scenario: &str,
-    max_attempts: Option<u32>,
-    episodes: u64,
-    first_seed: u64,
+    set: &EpisodeSet,
     out: &Path,
 ) -> Result<ControllerEval, TrainError> {
+    let EpisodeSet { scenario, max_attempts, first_seed, episodes } = *set;
     if !model.is_file() {
         return Err(TrainError::Config(format!("model {} does not exist", model.display())));
     }

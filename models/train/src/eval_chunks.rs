@@ -14,42 +14,42 @@ use std::path::{Path, PathBuf};
 
 use crate::digest::file_sha256;
 use crate::error::TrainError;
-use crate::eval::{ControllerEval, eval_with_controller, write_eval};
+use crate::eval::{ControllerEval, EpisodeSet, eval_with_controller, write_eval};
 
 /// The folder of a chunk.
 fn chunk_dir(out: &Path, first: u64, n: u64) -> PathBuf {
     out.join("chunks").join(format!("seeds-{first}-{}", first + n - 1))
 }
 
-/// Runs (or reuses) every chunk and returns the merged evaluation.
+/// The chunks of an evaluation in order: (first seed, episodes) of each.
+fn chunks(episodes: u64, first_seed: u64, chunk: u64) -> impl Iterator<Item = (u64, u64)> {
+    (0..episodes).step_by(chunk.max(1) as usize).map(move |done| (first_seed + done, chunk.min(episodes - done)))
+}
+
+/// Runs (or reuses) every chunk of `set` and returns the merged evaluation.
 pub fn eval_in_chunks(
     hpsg: &Path,
     model: &Path,
-    scenario: &str,
-    max_attempts: Option<u32>,
-    episodes: u64,
-    first_seed: u64,
+    set: &EpisodeSet,
     chunk: u64,
     out: &Path,
 ) -> Result<ControllerEval, TrainError> {
-    if chunk == 0 || episodes == 0 {
+    if chunk == 0 || set.episodes == 0 {
         return Err(TrainError::Config("an evaluation needs >= 1 episode and chunks of >= 1".into()));
     }
     let model_hash = file_sha256(model)?;
     let mut parts = Vec::new();
-    let mut done = 0;
-    while done < episodes {
-        let n = chunk.min(episodes - done);
-        let seed = first_seed + done;
+    for (seed, n) in chunks(set.episodes, set.first_seed, chunk) {
         let dir = chunk_dir(out, seed, n);
-        let e = match reusable(&dir, &model_hash, scenario, max_attempts, seed, n) {
+        let part = EpisodeSet { first_seed: seed, episodes: n, ..*set };
+        let e = match reusable(&dir, &model_hash, &part) {
             Some(e) => {
                 tracing::info!(first_seed = seed, episodes = n, "evaluation chunk reused");
                 e
             }
             None => {
                 let _ = std::fs::remove_dir_all(&dir);
-                let e = eval_with_controller(hpsg, model, scenario, max_attempts, n, seed, &dir)?;
+                let e = eval_with_controller(hpsg, model, &part, &dir)?;
                 // The record names the model by hash, so a retrained model is evaluated again.
                 write_eval(&e, &dir)?;
                 let record = ChunkRecord { model_sha256: model_hash.clone(), eval: e.clone() };
@@ -59,7 +59,6 @@ pub fn eval_in_chunks(
             }
         };
         parts.push(e);
-        done += n;
     }
     let mut merged = merge(&parts)?;
     merged.model = model.display().to_string();
@@ -74,24 +73,21 @@ pub fn eval_in_chunks(
 /// that a table can show as partial.
 pub fn finished_prefix(
     model: &Path,
-    scenario: &str,
-    max_attempts: Option<u32>,
-    episodes: u64,
-    first_seed: u64,
+    set: &EpisodeSet,
     chunk: u64,
     out: &Path,
 ) -> Result<Option<ControllerEval>, TrainError> {
     let model_hash = file_sha256(model)?;
     let mut parts = Vec::new();
-    let mut done = 0;
-    while done < episodes && chunk > 0 {
-        let n = chunk.min(episodes - done);
-        let seed = first_seed + done;
-        match reusable(&chunk_dir(out, seed, n), &model_hash, scenario, max_attempts, seed, n) {
+    if chunk == 0 {
+        return Ok(None);
+    }
+    for (seed, n) in chunks(set.episodes, set.first_seed, chunk) {
+        let part = EpisodeSet { first_seed: seed, episodes: n, ..*set };
+        match reusable(&chunk_dir(out, seed, n), &model_hash, &part) {
             Some(e) => parts.push(e),
             None => break,
         }
-        done += n;
     }
     if parts.is_empty() {
         return Ok(None);
@@ -102,25 +98,18 @@ pub fn finished_prefix(
     Ok(Some(merged))
 }
 
-/// The chunk in `dir` if it is the evaluation of this model (by hash), scenario, attempt
-/// limit and seeds.
-fn reusable(
-    dir: &Path,
-    model_hash: &str,
-    scenario: &str,
-    max_attempts: Option<u32>,
-    seed: u64,
-    n: u64,
-) -> Option<ControllerEval> {
+/// The chunk in `dir` if it is the evaluation of this model (by hash) over exactly the
+/// episodes of `part` (scenario, attempt limit, seeds).
+fn reusable(dir: &Path, model_hash: &str, part: &EpisodeSet) -> Option<ControllerEval> {
     std::fs::read(dir.join("eval.json"))
         .ok()
         .and_then(|b| serde_json::from_slice::<ChunkRecord>(&b).ok())
         .filter(|r| {
             r.model_sha256 == model_hash
-                && r.eval.episodes == n
-                && r.eval.first_seed == seed
-                && r.eval.scenario == scenario
-                && r.eval.max_attempts == max_attempts
+                && r.eval.episodes == part.episodes
+                && r.eval.first_seed == part.first_seed
+                && r.eval.scenario == part.scenario
+                && r.eval.max_attempts == part.max_attempts
         })
         .map(|r| r.eval)
 }
@@ -230,6 +219,13 @@ mod tests {
             command: "c".into(),
             report: "r".into(),
         }
+    }
+
+    #[test]
+    fn chunks_cover_the_seeds_in_order_with_a_short_last_one() {
+        assert_eq!(chunks(60, 1000, 25).collect::<Vec<_>>(), [(1000, 25), (1025, 25), (1050, 10)]);
+        assert_eq!(chunks(50, 7, 25).collect::<Vec<_>>(), [(7, 25), (32, 25)]);
+        assert_eq!(chunks(0, 7, 25).count(), 0);
     }
 
     #[test]

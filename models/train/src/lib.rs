@@ -59,5 +59,6 @@ pub mod sim_env;
 pub mod synthetic_prefs;
 pub mod table1;
 pub mod table2;
+pub mod table_dir;
 
 pub use crate::error::TrainError;

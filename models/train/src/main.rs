@@ -374,7 +374,12 @@ fn main() -> Result<()> {
             let hpsg = hpsg.or_else(hpsg_train::eval::default_hpsg_binary).context(
                 "no hpsg binary next to hpsg-train: build it (cargo build --release -p hpsg-controller) or pass --hpsg",
             )?;
-            let e = hpsg_train::eval::eval_with_controller(&hpsg, &model, &scenario, None, episodes, seed, &out)?;
+            let e = hpsg_train::eval::eval_with_controller(
+                &hpsg,
+                &model,
+                &hpsg_train::eval::EpisodeSet::new(&scenario, seed, episodes),
+                &out,
+            )?;
             hpsg_train::eval::write_eval(&e, &out)?;
             print!("{}", hpsg_train::eval::markdown(&e));
         }

@@ -35,7 +35,7 @@ use serde::{Deserialize, Serialize};
 use crate::curves::{Panel, SERIES, smooth, write_panels_png};
 use crate::digest::file_sha256;
 use crate::error::TrainError;
-use crate::eval::{ControllerEval, write_eval};
+use crate::eval::{ControllerEval, EpisodeSet, write_eval};
 use crate::eval_chunks::eval_in_chunks;
 use crate::rates::{
     HTML_METRIC_HEADER, HTML_STYLE, MD_METRIC_ALIGN, MD_METRIC_HEADER, PaperRates, RateIntervals, html_metric_cells,
@@ -50,6 +50,7 @@ use crate::run::{
     FinetuneRecipe, RunConfig, StepMetrics, Trainer, export_checkpoint, latest_checkpoint, load_checkpoint_for_export,
     read_metrics,
 };
+use crate::table_dir::{claim_plan, try_lock_part};
 
 /// The paper's Table I: (grasp success %, completion %, collision %; 300 simulated
 /// episodes each). The one copy of these numbers (evaluation reports read them too).
@@ -146,24 +147,7 @@ pub fn run_table1(
     hpsg: &Path,
     stop: Option<Arc<AtomicBool>>,
 ) -> Result<Table1, TrainError> {
-    std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
-    let plan_path = out.join("plan.json");
-    if let Ok(text) = std::fs::read(&plan_path) {
-        let old: Table1Plan = serde_json::from_slice(&text)
-            .map_err(|e| TrainError::Parse { path: plan_path.clone(), reason: e.to_string() })?;
-        if !old.same_budget(plan) {
-            return Err(TrainError::Config(format!(
-                "{} holds a Table I run with another plan ({old:?}); use another --out or the same settings",
-                out.display()
-            )));
-        }
-    }
-    // The same budget: the plan is rewritten with this call's paths, through a temporary
-    // file and a rename, so a call starting beside this one (another row) never reads a
-    // half-written plan.
-    let tmp = out.join(format!("plan.json.tmp{}", std::process::id()));
-    std::fs::write(&tmp, serde_json::to_vec_pretty(plan).unwrap_or_default()).map_err(|e| TrainError::io(&tmp, e))?;
-    std::fs::rename(&tmp, &plan_path).map_err(|e| TrainError::io(&plan_path, e))?;
+    claim_plan(out, plan, Table1Plan::same_budget, "a Table I run with another plan")?;
     let (base, _, _) = load_checkpoint_for_export(&plan.init)?;
     for &kind in rows {
         if stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
@@ -174,19 +158,12 @@ pub fn run_table1(
             continue;
         }
         let dir = row_dir(out, kind);
-        std::fs::create_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
         // One process per row: a second `table1` call (e.g. another row in parallel) skips
         // a row that is in progress instead of resuming the same run directory twice.
-        let lock_path = dir.join("lock");
-        let lock = std::fs::File::create(&lock_path).map_err(|e| TrainError::io(&lock_path, e))?;
-        match lock.try_lock() {
-            Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
-                tracing::warn!(row = kind.name(), "row in progress in another process; skipped");
-                continue;
-            }
-            Err(std::fs::TryLockError::Error(e)) => return Err(TrainError::io(&lock_path, e)),
-        }
+        let Some(_lock) = try_lock_part(&dir)? else {
+            tracing::warn!(row = kind.name(), "row in progress in another process; skipped");
+            continue;
+        };
         let train = dir.join("train");
         let model = dir.join("model.onnx");
         match latest_checkpoint(&train) {
@@ -231,16 +208,8 @@ pub fn run_table1(
                 export_checkpoint(&ck, &model)?;
             }
         }
-        let chunked = eval_in_chunks(
-            hpsg,
-            &model,
-            &plan.scenario,
-            None,
-            plan.episodes,
-            plan.first_seed,
-            EVAL_CHUNK,
-            &dir.join("eval"),
-        );
+        let set = EpisodeSet::new(&plan.scenario, plan.first_seed, plan.episodes);
+        let chunked = eval_in_chunks(hpsg, &model, &set, EVAL_CHUNK, &dir.join("eval"));
         let eval = match chunked {
             Ok(e) => e,
             // Ctrl-C reaches the controller too: it ends its attempt and writes its report;

@@ -27,13 +27,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::digest::file_sha256;
 use crate::error::TrainError;
-use crate::eval::{ControllerEval, write_eval};
+use crate::eval::{ControllerEval, EpisodeSet, write_eval};
 use crate::eval_chunks::{eval_in_chunks, finished_prefix};
 use crate::rates::{
     HTML_METRIC_HEADER, HTML_STYLE, MD_METRIC_ALIGN, MD_METRIC_HEADER, PaperRates, RateIntervals, html_metric_cells,
     md_metric_cells,
 };
 use crate::reward::RewardKind;
+use crate::table_dir::{claim_plan, try_lock_part};
 use crate::table1::EVAL_CHUNK;
 
 /// The domains of Table II, in the paper's order (`hpsg sim --scenario` names).
@@ -99,6 +100,16 @@ impl Table2Plan {
         Ok(Self { models, episodes, first_seed })
     }
 
+    /// The episodes of a cell on `domain`.
+    pub fn episode_set<'a>(&self, domain: &'a str) -> EpisodeSet<'a> {
+        EpisodeSet {
+            scenario: domain,
+            max_attempts: Some(max_attempts(domain)),
+            first_seed: self.first_seed,
+            episodes: self.episodes,
+        }
+    }
+
     /// Whether `other` evaluates the same models (by content) over the same episodes.
     pub fn same_cells(&self, other: &Self) -> bool {
         let key = |p: &Self| {
@@ -149,21 +160,7 @@ pub fn run_table2(
     hpsg: &Path,
     stop: Option<Arc<AtomicBool>>,
 ) -> Result<Table2, TrainError> {
-    std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
-    let plan_path = out.join("plan.json");
-    if let Ok(text) = std::fs::read(&plan_path) {
-        let old: Table2Plan = serde_json::from_slice(&text)
-            .map_err(|e| TrainError::Parse { path: plan_path.clone(), reason: e.to_string() })?;
-        if !old.same_cells(plan) {
-            return Err(TrainError::Config(format!(
-                "{} holds a Table II run of other models or episodes ({old:?}); use another --out or the same models",
-                out.display()
-            )));
-        }
-    }
-    let tmp = out.join(format!("plan.json.tmp{}", std::process::id()));
-    std::fs::write(&tmp, serde_json::to_vec_pretty(plan).unwrap_or_default()).map_err(|e| TrainError::io(&tmp, e))?;
-    std::fs::rename(&tmp, &plan_path).map_err(|e| TrainError::io(&plan_path, e))?;
+    claim_plan(out, plan, Table2Plan::same_cells, "a Table II run of other models or episodes")?;
     let stopped = || stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed));
     'cells: for &domain in DOMAINS.iter().filter(|d| domains.contains(d)) {
         for model in plan.models.iter().filter(|m| rows.contains(&m.reward)) {
@@ -171,20 +168,12 @@ pub fn run_table2(
                 break 'cells;
             }
             let dir = cell_dir(out, domain, model.reward);
-            std::fs::create_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
-            let lock_path = dir.join("lock");
-            let lock = std::fs::File::create(&lock_path).map_err(|e| TrainError::io(&lock_path, e))?;
-            match lock.try_lock() {
-                Ok(()) => {}
-                Err(std::fs::TryLockError::WouldBlock) => {
-                    tracing::warn!(domain, row = model.reward.name(), "cell in progress in another process; skipped");
-                    continue;
-                }
-                Err(std::fs::TryLockError::Error(e)) => return Err(TrainError::io(&lock_path, e)),
-            }
+            let Some(_lock) = try_lock_part(&dir)? else {
+                tracing::warn!(domain, row = model.reward.name(), "cell in progress in another process; skipped");
+                continue;
+            };
             let eval = dir.join("eval");
-            let limit = Some(max_attempts(domain));
-            match eval_in_chunks(hpsg, &model.path, domain, limit, plan.episodes, plan.first_seed, EVAL_CHUNK, &eval) {
+            match eval_in_chunks(hpsg, &model.path, &plan.episode_set(domain), EVAL_CHUNK, &eval) {
                 Ok(e) => write_eval(&e, &eval)?,
                 Err(_) if stopped() => {
                     tracing::warn!(domain, row = model.reward.name(), "evaluation interrupted; run again to go on");
@@ -205,9 +194,7 @@ pub fn collect(plan: &Table2Plan, out: &Path) -> Result<Table2, TrainError> {
     for domain in DOMAINS {
         for model in &plan.models {
             let eval_dir = cell_dir(out, domain, model.reward).join("eval");
-            let limit = Some(max_attempts(domain));
-            let done =
-                finished_prefix(&model.path, domain, limit, plan.episodes, plan.first_seed, EVAL_CHUNK, &eval_dir)?;
+            let done = finished_prefix(&model.path, &plan.episode_set(domain), EVAL_CHUNK, &eval_dir)?;
             match (done, paper_cell(domain, model.reward)) {
                 (Some(eval), Some(paper)) => cells.push(Table2Cell {
                     domain: domain.to_owned(),
