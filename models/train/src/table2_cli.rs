@@ -37,6 +37,10 @@ pub struct Table2Args {
     /// The controller binary (default: `hpsg` next to this binary).
     #[arg(long)]
     hpsg: Option<PathBuf>,
+    /// Evaluate nothing: write and print the table of what is done so far (while another
+    /// call is evaluating, for instance).
+    #[arg(long)]
+    status: bool,
 }
 
 pub fn run(a: Table2Args) -> Result<()> {
@@ -65,8 +69,11 @@ pub fn run(a: Table2Args) -> Result<()> {
     ];
     let plan = Table2Plan::new(paths, a.episodes, a.eval_seed)?;
     println!("{}", serde_json::to_string_pretty(&plan)?);
-    let domains: Vec<&str> =
-        if a.domains.is_empty() { DOMAINS.to_vec() } else { a.domains.iter().map(String::as_str).collect() };
+    let domains: Vec<&str> = match (a.status, a.domains.is_empty()) {
+        (true, _) => Vec::new(),
+        (false, true) => DOMAINS.to_vec(),
+        (false, false) => a.domains.iter().map(String::as_str).collect(),
+    };
     let rows = if a.rows.is_empty() { ROWS.to_vec() } else { a.rows };
     let table = run_table2(&plan, &domains, &rows, &a.out, &hpsg, Some(crate::stop_flag()?))?;
     print!("{}", std::fs::read_to_string(a.out.join("table2.md")).unwrap_or_default());

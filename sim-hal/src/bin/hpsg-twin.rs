@@ -11,7 +11,8 @@ use std::process::ExitCode;
 #[derive(Debug, Parser)]
 #[command(name = "hpsg-twin", about = "The MuJoCo twin of the HPSG cell as a device process")]
 struct Args {
-    /// blocks10, blocks30, blocksN or objects:DIR (a folder of OBJ/STL meshes).
+    /// blocks10, blocks30, blocksN, dexnet, daily (Table II's held-out objects; dexnet:train,
+    /// daily:train) or objects:DIR (a folder of OBJ/STL meshes).
     #[arg(long, default_value = "blocks10")]
     scenario: String,
     /// Objects per episode of an objects:DIR scenario (default 10).
