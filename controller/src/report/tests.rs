@@ -401,11 +401,13 @@ fn html_handles_odd_inputs() {
     let html = render_html(&r, &s, &|_| false).unwrap();
     assert!(html.contains("No stage latencies recorded."));
     assert!(html.contains("devices <b>the MuJoCo twin &lt;link&gt; &amp; co</b>"), "devices are escaped");
+    assert!(html.contains("scene <b>blocks10</b>"), "the scene is named");
     r.started_utc.clear();
     r.devices.clear();
+    r.scene.clear();
     r.wall_s = f64::NAN;
     let html = render_html(&r, &s, &|_| false).unwrap();
-    assert!(html.contains("cell <b>cells/sim.toml</b></p>"), "wall time is not finite, started is empty");
+    assert!(html.contains("cell <b>cells/sim.toml</b></p>"), "wall time is not finite, started and scene are empty");
     assert!(html.contains("nothing to plot"));
     assert!(html.contains("Rejected: 3."));
     assert!(html.contains("<span class=\"bad\">1</span> of 4 commands checked"));
