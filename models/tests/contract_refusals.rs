@@ -44,7 +44,8 @@ fn assert_refused(err: &ModelError, rule: Rule, needles: &[&str]) {
         chain.push_str(&format!(": {s}"));
         source = s.source();
     }
-    assert_eq!(chain.matches(rule.id()).count(), 1, "the cause is repeated: {chain}");
+    let cause = format!("(contract rule `{}`)", rule.id());
+    assert_eq!(chain.matches(&cause).count(), 1, "the cause is repeated: {chain}");
 }
 
 fn set_meta(m: &mut ModelProto, key: &str, value: &str) {
