@@ -105,17 +105,14 @@ impl FromStr for Scenario {
             return Ok(Scenario::Objects { dir: PathBuf::from(dir), count: DEFAULT_MESH_OBJECTS });
         }
         let s = s.to_ascii_lowercase();
+        // A domain by its own name (`Domain::name`), held out unless `:train` follows.
+        let (name, split) = s.strip_suffix(":train").map_or((s.as_str(), Split::HeldOut), |n| (n, Split::Train));
+        if let Some(&domain) = Domain::ALL.iter().find(|d| d.name() == name) {
+            return Ok(Scenario::Domain { domain, split });
+        }
         match s.as_str() {
             "blocks10" => Ok(Scenario::Blocks10),
             "blocks30" => Ok(Scenario::Blocks30),
-            "dexnet" | "daily" | "dexnet:train" | "daily:train" => {
-                let (name, split) = match s.strip_suffix(":train") {
-                    Some(name) => (name, Split::Train),
-                    None => (s.as_str(), Split::HeldOut),
-                };
-                let domain = if name == "dexnet" { Domain::DexNet } else { Domain::Daily };
-                Ok(Scenario::Domain { domain, split })
-            }
             _ => match s.strip_prefix("blocks").and_then(|n| n.parse::<u32>().ok()) {
                 Some(n) => {
                     let sc = Scenario::Blocks(n);

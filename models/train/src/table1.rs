@@ -50,7 +50,7 @@ use crate::run::{
     FinetuneRecipe, RunConfig, StepMetrics, Trainer, export_checkpoint, latest_checkpoint, load_checkpoint_for_export,
     read_metrics,
 };
-use crate::table_dir::{claim_plan, try_lock_part};
+use crate::table_dir::{claim_plan, try_lock_part, write_table_files};
 
 /// The paper's Table I: (grasp success %, completion %, collision %; 300 simulated
 /// episodes each). The one copy of these numbers (evaluation reports read them too).
@@ -291,11 +291,7 @@ pub fn write_table(t: &Table1, out: &Path) -> Result<(), TrainError> {
     }
     md.push_str("\nCompletion is the paper's: every object grasped successfully. Fig. 4-style curves: `curves.png`.\n");
     html.push_str("<p><img src=\"curves.png\" alt=\"success, collision and reward per row against the training step\"></p></body></html>\n");
-    let write =
-        |name: &str, bytes: &[u8]| std::fs::write(out.join(name), bytes).map_err(|e| TrainError::io(out.join(name), e));
-    write("table1.md", md.as_bytes())?;
-    write("table1.html", html.as_bytes())?;
-    write("table1.json", &serde_json::to_vec_pretty(t).unwrap_or_default())
+    write_table_files(out, "table1", &md, &html, t)
 }
 
 /// Fig. 4 style: grasp success, collision and reward (200-step means) against the

@@ -34,7 +34,7 @@ use crate::rates::{
     md_metric_cells,
 };
 use crate::reward::RewardKind;
-use crate::table_dir::{claim_plan, try_lock_part};
+use crate::table_dir::{claim_plan, try_lock_part, write_table_files};
 use crate::table1::EVAL_CHUNK;
 
 /// The domains of Table II, in the paper's order (`hpsg sim --scenario` names).
@@ -267,11 +267,7 @@ pub fn write_table(t: &Table2, out: &Path) -> Result<(), TrainError> {
     }
     md.push_str("\nCompletion is the paper's: every object grasped successfully.\n");
     html.push_str("</body></html>\n");
-    let write =
-        |name: &str, bytes: &[u8]| std::fs::write(out.join(name), bytes).map_err(|e| TrainError::io(out.join(name), e));
-    write("table2.md", md.as_bytes())?;
-    write("table2.html", html.as_bytes())?;
-    write("table2.json", &serde_json::to_vec_pretty(t).unwrap_or_default())
+    write_table_files(out, "table2", &md, &html, t)
 }
 
 #[cfg(test)]

@@ -52,6 +52,22 @@ pub fn try_lock_part(dir: &Path) -> Result<Option<File>, TrainError> {
     }
 }
 
+/// Writes a table's `<stem>.md`, `<stem>.html` and `<stem>.json` into `out`.
+pub fn write_table_files<T: Serialize>(
+    out: &Path,
+    stem: &str,
+    md: &str,
+    html: &str,
+    table: &T,
+) -> Result<(), TrainError> {
+    let json = serde_json::to_vec_pretty(table).unwrap_or_default();
+    for (ext, bytes) in [("md", md.as_bytes()), ("html", html.as_bytes()), ("json", &json)] {
+        let path = out.join(format!("{stem}.{ext}"));
+        std::fs::write(&path, bytes).map_err(|e| TrainError::io(&path, e))?;
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
