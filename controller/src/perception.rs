@@ -22,6 +22,8 @@ use hpsg_hal::frame::{FrameLimits, FrameStats, FrameValidator, monotonic_now_ns}
 use hpsg_hal::kinematics::Joints;
 use hpsg_hal::transport::{FrameSubscriber, SubscriberOptions, WaitOutcome};
 use hpsg_models::Pipeline;
+use hpsg_models::error::ModelError;
+use hpsg_models::qmaps::QMaps;
 use hpsg_models::select::{ExplorationRule, Explorer, ScoredAction, Selection};
 use std::time::{Duration, Instant};
 
@@ -167,14 +169,10 @@ impl Perception {
         self.validator.stats()
     }
 
-    /// The heightmap of the last successful cycle.
-    pub fn heightmap(&self) -> &Heightmap {
-        &self.heightmap
-    }
-
-    /// The pipeline (Q maps of the last cycle, contract).
-    pub fn pipeline(&self) -> &Pipeline {
-        &self.pipeline
+    /// The heightmap and the Q maps of the last successful cycle, for pictures (the maps
+    /// are built now if the cycle did not need them: off the timed path).
+    pub fn last_maps(&mut self) -> Result<(&Heightmap, &QMaps), ModelError> {
+        Ok((&self.heightmap, self.pipeline.qmaps()?))
     }
 
     /// Run cycles until one produces a fresh, executable grasp, or a fault.
@@ -257,14 +255,22 @@ impl Perception {
         drop(frame); // release the shared-memory sample as soon as it has been read
         mark(&mut self.histograms, Stage::Heightmap, t.elapsed());
 
-        let times = self.pipeline.infer_timed(&self.heightmap).map_err(|e| PerceptionFault::Model(e.to_string()))?;
+        // The greedy argmax comes out of the post-processing pass itself; the Q maps are
+        // built only when the coin says explore or the argmax cannot be planned.
+        let (times, greedy) =
+            self.pipeline.infer_best_timed(&self.heightmap).map_err(|e| PerceptionFault::Model(e.to_string()))?;
         mark(&mut self.histograms, Stage::Preprocess, times.pre);
         mark(&mut self.histograms, Stage::Infer, times.ort);
         mark(&mut self.histograms, Stage::Postprocess, times.post);
 
         let t = Instant::now();
-        let q = self.pipeline.qmaps().view();
-        let selection = self.explorer.select(q, req.epsilon).ok_or(PerceptionFault::NoAction)?;
+        let greedy = greedy.ok_or(PerceptionFault::NoAction)?;
+        let selection = if self.explorer.coin(req.epsilon) {
+            let q = self.pipeline.qmaps().map_err(|e| PerceptionFault::Model(e.to_string()))?;
+            self.explorer.explore(q.view(), greedy)
+        } else {
+            Selection::greedy(greedy)
+        };
         mark(&mut self.histograms, Stage::Select, t.elapsed());
 
         let t = Instant::now();
@@ -281,7 +287,8 @@ impl Perception {
             Err(e) => {
                 tracing::debug!(action = ?selection.action, "selected grasp refused: {e}");
                 last_error = Some(e);
-                self.explorer.candidates(q, MAX_CANDIDATES, &mut self.candidates);
+                let q = self.pipeline.qmaps().map_err(|e| PerceptionFault::Model(e.to_string()))?;
+                self.explorer.candidates(q.view(), MAX_CANDIDATES, &mut self.candidates);
                 let mut refused = 1;
                 for action in self.candidates.iter().filter(|a| a.action != selection.action.action) {
                     match plan_one(action) {

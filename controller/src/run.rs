@@ -227,13 +227,11 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
                     // Off the timed path: the cycle is over, the plan already made.
                     let path = dir.join(picture_name(plan.frame_sequence));
                     let action = plan.action.action;
-                    if let Err(e) = hpsg_models::overlay::write_overlay_png(
-                        &path,
-                        p.heightmap(),
-                        p.pipeline().qmaps(),
-                        Some(&action),
-                        &[],
-                    ) {
+                    let written = p.last_maps().map_err(|e| e.to_string()).and_then(|(hm, q)| {
+                        hpsg_models::overlay::write_overlay_png(&path, hm, q, Some(&action), &[])
+                            .map_err(|e| e.to_string())
+                    });
+                    if let Err(e) = written {
                         tracing::warn!("could not write {}: {e}", path.display());
                     }
                 }

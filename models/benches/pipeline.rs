@@ -5,7 +5,8 @@
 //! cargo bench -p hpsg-models --bench pipeline
 //! ```
 //!
-//! Per stage (`pre`, `ort`, `post`, `argmax`) and end to end (`infer+argmax`). Stage
+//! Per stage (`pre`, `ort`, `post`, `argmax`), end to end (`infer+argmax`), and the
+//! greedy path's fused post-processing + argmax (`post-best`). Stage
 //! times come from `Pipeline::infer_timed` through `iter_custom`, so every sample runs
 //! the whole path exactly as the controller does and only the stage's share is counted.
 
@@ -45,13 +46,17 @@ fn stages(c: &mut Criterion) {
                     for _ in 0..iters {
                         let t = p.infer_timed(&hm).expect("infer");
                         let t0 = Instant::now();
-                        black_box(argmax(p.qmaps().view()));
+                        black_box(argmax(p.qmaps().expect("maps").view()));
                         total += pick(&t, t0.elapsed());
                     }
                     total
                 })
             });
         }
+        // The cell's greedy path: the argmax out of the post-processing pass, no maps.
+        group.bench_function(BenchmarkId::new("post-best", format!("threads={threads}")), |b| {
+            b.iter_custom(|iters| (0..iters).map(|_| p.infer_best_timed(&hm).expect("infer").0.post).sum())
+        });
     }
     group.finish();
 }

@@ -90,14 +90,13 @@ pub fn bench(pipeline: &mut Pipeline, hm: &Heightmap, runs: usize, warmup: usize
         return Err(ModelError::Config("bench needs at least 1 run".to_owned()));
     }
     for _ in 0..warmup {
-        pipeline.infer(hm)?;
-        std::hint::black_box(argmax(pipeline.qmaps().view()));
+        std::hint::black_box(argmax(pipeline.infer(hm)?.view()));
     }
     let mut samples: [Vec<Duration>; 5] = std::array::from_fn(|_| Vec::with_capacity(runs));
     for _ in 0..runs {
         let t = pipeline.infer_timed(hm)?;
         let t0 = Instant::now();
-        std::hint::black_box(argmax(pipeline.qmaps().view()));
+        std::hint::black_box(argmax(pipeline.qmaps()?.view()));
         let arg = t0.elapsed();
         for (s, d) in samples.iter_mut().zip([t.pre, t.ort, t.post, arg, t.total() + arg]) {
             s.push(d);

@@ -101,8 +101,9 @@ pub fn python_parity(python: &Path, model: &Path, hm: &Heightmap, workspace: &[b
         p.infer(hm).map_err(|e| e.to_string())?;
         let input_diff = max_diff("input batch", p.input_batch(), &read_f32(&out_dir.join("input.f32"))?)?;
         let python_q = read_f32(&out_dir.join("q.f32"))?;
-        let q_diff = max_diff("q maps", p.qmaps().as_slice(), &python_q)?;
-        let finite = p.qmaps().as_slice().iter().filter(|v| v.is_finite());
+        let q = p.qmaps().map_err(|e| e.to_string())?;
+        let q_diff = max_diff("q maps", q.as_slice(), &python_q)?;
+        let finite = q.as_slice().iter().filter(|v| v.is_finite());
         let q_range = finite.fold((f32::MAX, f32::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
         let summary: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(out_dir.join("summary.json")).map_err(|e| format!("summary.json: {e}"))?,
@@ -118,7 +119,7 @@ pub fn python_parity(python: &Path, model: &Path, hm: &Heightmap, workspace: &[b
             })
             .collect();
         let mut rust_candidates = Vec::new();
-        candidates(p.qmaps().view(), 4, &ExplorationRule::PAPER, &mut rust_candidates);
+        candidates(q.view(), 4, &ExplorationRule::PAPER, &mut rust_candidates);
         Ok(ParityReport { input_diff, q_diff, q_range, rust_candidates, python_candidates, python_q })
     })();
     let _ = std::fs::remove_dir_all(&dir);

@@ -8,7 +8,13 @@
 //!     pre   Preprocessor::write   -> ORT-owned input tensor [8,4,P,P]
 //!     ort   Session::run          -> preallocated output     [8,1,L,L]
 //!     post  Postprocessor::run    -> QMaps                   [8][S][S]
-//! select::argmax(pipeline.qmaps().view())
+//! select::argmax(pipeline.qmaps()?.view())
+//!
+//! pipeline.infer_best_timed(&heightmap)?  the greedy path of the cell:
+//!     pre, ort as above
+//!     post  Postprocessor::best   -> the argmax, no maps written
+//! pipeline.qmaps()?                       maps of the same frame, built only if asked
+//!                                         (exploration, fallback candidates, pictures)
 //! ```
 //!
 //! A `Pipeline` is `Send` (move it to the perception thread) but not shareable across
@@ -25,6 +31,7 @@ use crate::postprocess::Postprocessor;
 use crate::preprocess::{Preprocessor, check_heightmap};
 use crate::qmaps::QMaps;
 use crate::runtime::{OrtRunner, RuntimeConfig};
+use crate::select::ScoredAction;
 
 /// Wall time of each stage of one [`Pipeline::infer_timed`] call.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -53,6 +60,12 @@ pub struct Pipeline {
     post: Postprocessor,
     runner: OrtRunner,
     qmaps: QMaps,
+    /// The last frame's network output and validity mask, from which `qmaps` is built
+    /// when it is asked for after [`Pipeline::infer_best_timed`].
+    raw: Vec<f32>,
+    valid: Vec<bool>,
+    /// Whether `qmaps` holds the maps of the last frame.
+    maps_current: bool,
 }
 
 impl std::fmt::Debug for Pipeline {
@@ -106,8 +119,12 @@ impl Pipeline {
         let mut runner = OrtRunner::new(bytes, &contract, config, label)?;
         pre.prepare(runner.input_mut())?;
         runner.probe_output_shape(&contract)?;
+        let cells = contract.heightmap_size * contract.heightmap_size;
         let mut pipeline = Self {
             qmaps: QMaps::new(contract.heightmap_size),
+            raw: vec![0.0; post.raw_len()],
+            valid: vec![false; cells],
+            maps_current: false,
             contract,
             label: label.to_owned(),
             config: config.clone(),
@@ -149,32 +166,67 @@ impl Pipeline {
         &self.post
     }
 
-    /// Runs the whole path on one heightmap; the result is also kept in [`Self::qmaps`].
+    /// Runs the whole path on one heightmap, Q maps included.
     pub fn infer(&mut self, hm: &Heightmap) -> Result<&QMaps, ModelError> {
         self.infer_timed(hm)?;
         Ok(&self.qmaps)
     }
 
-    /// [`Self::infer`], returning the time spent in each stage.
+    /// [`Self::infer`], returning the time spent in each stage (`post` = writing the maps).
     pub fn infer_timed(&mut self, hm: &Heightmap) -> Result<StageTimes, ModelError> {
+        let (pre, ort) = self.pre_and_ort(hm)?;
+        let t = Instant::now();
+        self.maps_current = false;
+        self.post.run(&self.raw, &self.valid, &mut self.qmaps)?;
+        self.maps_current = true;
+        Ok(StageTimes { pre, ort, post: t.elapsed() })
+    }
+
+    /// The greedy path: pre-processing, the run, and the argmax of the Q maps computed
+    /// without writing them ([`Postprocessor::best`]; `post` is its time). `None` when
+    /// every cell is masked. The maps of this frame are built by [`Self::qmaps`] only if
+    /// they are asked for.
+    pub fn infer_best_timed(&mut self, hm: &Heightmap) -> Result<(StageTimes, Option<ScoredAction>), ModelError> {
+        let (pre, ort) = self.pre_and_ort(hm)?;
+        let t = Instant::now();
+        self.maps_current = false;
+        let best = self.post.best(&self.raw, &self.valid)?;
+        Ok((StageTimes { pre, ort, post: t.elapsed() }, best))
+    }
+
+    /// Pre-processing and the ONNX Runtime run; keeps the output and the validity mask.
+    fn pre_and_ort(&mut self, hm: &Heightmap) -> Result<(Duration, Duration), ModelError> {
         // Validate once up front so that a bad heightmap never leaves a half-written batch.
         check_heightmap(hm, self.contract.heightmap_size)?;
         let t0 = Instant::now();
         self.pre.write(hm, self.runner.input_mut())?;
         let t1 = Instant::now();
-        let mut t2 = t1;
-        let (post, qmaps) = (&mut self.post, &mut self.qmaps);
-        self.runner.run(|raw| {
-            t2 = Instant::now();
-            post.run(raw, &hm.valid, qmaps)
+        let raw = &mut self.raw;
+        self.runner.run(|out| {
+            if out.len() == raw.len() {
+                raw.copy_from_slice(out);
+                Ok(())
+            } else {
+                Err(ModelError::Config(format!(
+                    "network output has {} values, the contract's [8,1,L,L] has {}",
+                    out.len(),
+                    raw.len()
+                )))
+            }
         })??;
-        let t3 = Instant::now();
-        Ok(StageTimes { pre: t1 - t0, ort: t2 - t1, post: t3 - t2 })
+        let t2 = Instant::now();
+        self.valid.copy_from_slice(&hm.valid);
+        Ok((t1 - t0, t2 - t1))
     }
 
-    /// The Q maps of the last [`Self::infer`] call.
-    pub fn qmaps(&self) -> &QMaps {
-        &self.qmaps
+    /// The Q maps of the last frame (built now if the last call was
+    /// [`Self::infer_best_timed`]; before any frame: all masked).
+    pub fn qmaps(&mut self) -> Result<&QMaps, ModelError> {
+        if !self.maps_current {
+            self.post.run(&self.raw, &self.valid, &mut self.qmaps)?;
+            self.maps_current = true;
+        }
+        Ok(&self.qmaps)
     }
 
     /// The input batch of the last call, `[8][4][P][P]` (for diagnostics and parity tests).

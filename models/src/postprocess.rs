@@ -26,6 +26,7 @@ use crate::contract::{ModelContract, ROTATIONS};
 use crate::error::{ContractViolation, ModelError, Rule};
 use crate::qmaps::{MASKED, QMaps};
 use crate::rotation::RotationFrame;
+use crate::select::{GraspAction, ScoredAction};
 
 /// One precomputed bilinear sample of the post-processing map.
 #[derive(Debug, Clone, Copy)]
@@ -48,6 +49,8 @@ pub struct Postprocessor {
     workspace: Vec<bool>,
     /// Per-call scratch: `valid && workspace`, kept to avoid an allocation per call.
     mask: Vec<bool>,
+    /// Scratch of [`Self::best`]: one row of Q values.
+    row: Vec<f32>,
 }
 
 impl Postprocessor {
@@ -82,7 +85,15 @@ impl Postprocessor {
                 }
             }
         }
-        Ok(Self { frame, stride, side: l, taps, workspace: vec![true; s * s], mask: vec![true; s * s] })
+        Ok(Self {
+            frame,
+            stride,
+            side: l,
+            taps,
+            workspace: vec![true; s * s],
+            mask: vec![true; s * s],
+            row: vec![MASKED; s],
+        })
     }
 
     /// The post-processor of a (validated) contract.
@@ -125,6 +136,53 @@ impl Postprocessor {
     /// `valid` (the heightmap's validity, `S * S`) or the workspace mask is false.
     /// Allocation-free.
     pub fn run(&mut self, raw: &[f32], valid: &[bool], out: &mut QMaps) -> Result<(), ModelError> {
+        let n = self.check(raw, valid, Some(out.size()))?;
+        let l = self.side;
+        for (taps, q) in self.taps.chunks_exact(n).zip(out.as_mut_slice().chunks_exact_mut(n)) {
+            for ((t, q), &keep) in taps.iter().zip(q.iter_mut()).zip(&self.mask) {
+                *q = if keep { bilinear(raw, t, l) } else { MASKED };
+            }
+        }
+        Ok(())
+    }
+
+    /// The highest-Q unmasked action of the maps [`Self::run`] would write, computed in
+    /// the same pass without writing them: the same taps, the same masks, the same tie
+    /// rule as [`crate::select::argmax`] (lowest flat index; masked and NaN cells never
+    /// win). `Ok(None)` when every cell is masked. Allocation-free.
+    pub fn best(&mut self, raw: &[f32], valid: &[bool]) -> Result<Option<ScoredAction>, ModelError> {
+        let n = self.check(raw, valid, None)?;
+        let s = self.frame.heightmap_size();
+        let l = self.side;
+        let row_buf = &mut self.row;
+        let mut best: Option<(usize, f32)> = None;
+        let mut best_q = f32::NEG_INFINITY;
+        // Row by row into a small buffer that stays in L1 (the same branch-free loop as
+        // `run`), then a max over the row; only a row that beats the best so far is
+        // searched for its first maximum. Two tight passes beat one branchy pass here.
+        for (rotation, taps) in self.taps.chunks_exact(n).enumerate() {
+            for (row, (taps, mask)) in taps.chunks_exact(s).zip(self.mask.chunks_exact(s)).enumerate() {
+                for ((t, q), &keep) in taps.iter().zip(row_buf.iter_mut()).zip(mask) {
+                    *q = if keep { bilinear(raw, t, l) } else { MASKED };
+                }
+                let m = row_max(row_buf);
+                // `>` keeps the earlier of equal values; NaN never wins (`max` skips it).
+                if m > best_q
+                    && let Some(col) = row_buf.iter().position(|&v| v == m)
+                {
+                    best_q = m;
+                    best = Some(((rotation * s + row) * s + col, m));
+                }
+            }
+        }
+        Ok(best.map(|(flat, q)| ScoredAction {
+            action: GraspAction { rotation: flat / n, row: (flat % n) / s, col: flat % s },
+            q,
+        }))
+    }
+
+    /// Checks the buffer sizes and refreshes the combined mask; returns `S * S`.
+    fn check(&mut self, raw: &[f32], valid: &[bool], maps_side: Option<usize>) -> Result<usize, ModelError> {
         let s = self.frame.heightmap_size();
         let n = s * s;
         if raw.len() != self.raw_len() {
@@ -134,32 +192,17 @@ impl Postprocessor {
                 self.raw_len()
             )));
         }
-        if valid.len() != n || out.size() != s {
+        if valid.len() != n || maps_side.is_some_and(|side| side != s) {
             return Err(ModelError::Config(format!(
                 "validity mask has {} cells and Q maps side {}, expected {n} cells and side {s}",
                 valid.len(),
-                out.size()
+                maps_side.unwrap_or(s)
             )));
         }
         for ((m, &v), &w) in self.mask.iter_mut().zip(valid).zip(&self.workspace) {
             *m = v && w;
         }
-        let l = self.side;
-        for (taps, q) in self.taps.chunks_exact(n).zip(out.as_mut_slice().chunks_exact_mut(n)) {
-            for ((t, q), &keep) in taps.iter().zip(q.iter_mut()).zip(&self.mask) {
-                *q = if keep {
-                    let b = t.base as usize;
-                    let top = &raw[b..b + 2];
-                    let bottom = &raw[b + l..b + l + 2];
-                    let upper = top[0] + t.fx * (top[1] - top[0]);
-                    let lower = bottom[0] + t.fx * (bottom[1] - bottom[0]);
-                    upper + t.fy * (lower - upper)
-                } else {
-                    MASKED
-                };
-            }
-        }
-        Ok(())
+        Ok(n)
     }
 
     /// The four network-output indices and weights whose weighted sum is
@@ -179,6 +222,31 @@ impl Postprocessor {
             (b + l + 1, t.fx * t.fy),
         ])
     }
+}
+
+/// The largest non-NaN value (`-inf` if none), in eight independent lanes so that it
+/// vectorises.
+fn row_max(v: &[f32]) -> f32 {
+    let mut lanes = [f32::NEG_INFINITY; 8];
+    let chunks = v.chunks_exact(8);
+    let tail = chunks.remainder().iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+    for c in chunks {
+        for (m, &x) in lanes.iter_mut().zip(c) {
+            *m = m.max(x);
+        }
+    }
+    lanes.iter().fold(tail, |a, &b| a.max(b))
+}
+
+/// The upsampled, rotated-back value of one tap (`raw` is `[8][L][L]`, `l = L`).
+#[inline(always)]
+fn bilinear(raw: &[f32], t: &PostTap, l: usize) -> f32 {
+    let b = t.base as usize;
+    let top = &raw[b..b + 2];
+    let bottom = &raw[b + l..b + l + 2];
+    let upper = top[0] + t.fx * (top[1] - top[0]);
+    let lower = bottom[0] + t.fx * (bottom[1] - bottom[0]);
+    upper + t.fy * (lower - upper)
 }
 
 #[cfg(test)]
@@ -228,5 +296,30 @@ mod tests {
         assert!(Postprocessor::new(frame.clone(), 7).is_err());
         assert!(Postprocessor::new(frame.clone(), 0).is_err());
         assert!(Postprocessor::new(frame, 320).is_err());
+    }
+
+    #[test]
+    fn best_is_the_argmax_of_the_maps_run_writes() {
+        let frame = RotationFrame::new(224, 320).unwrap();
+        let mut post = Postprocessor::new(frame, 8).unwrap();
+        let mut raw: Vec<f32> = (0..post.raw_len()).map(|i| ((i * 7919) % 1009) as f32 / 1009.0).collect();
+        let mut valid = vec![true; 224 * 224];
+        let mut q = QMaps::new(224);
+        for round in 0..4 {
+            post.run(&raw, &valid, &mut q).unwrap();
+            let want = crate::select::argmax(q.view());
+            assert_eq!(post.best(&raw, &valid).unwrap(), want, "round {round}");
+            // Mask the winner's cell and make a tie elsewhere: the next round must follow.
+            let w = want.unwrap().action;
+            valid[w.row * 224 + w.col] = false;
+            raw[round * 40 + 3] = 2.0;
+            raw[(round + 4) * 1600 + 3] = 2.0;
+        }
+        valid.fill(false);
+        assert_eq!(post.best(&raw, &valid).unwrap(), None);
+        raw.fill(f32::NAN);
+        valid.fill(true);
+        assert_eq!(post.best(&raw, &valid).unwrap(), None);
+        assert!(post.best(&raw[1..], &valid).is_err());
     }
 }

@@ -24,15 +24,20 @@
 //!
 //! # How it is fast
 //!
-//! The sampling maps are built once ([`Preprocessor::new`]): for every rotated pixel whose
-//! four bilinear taps touch the heightmap, the flat index of the top-left tap and the two
-//! fractional offsets, grouped in one contiguous run per rotated row (so the four output
-//! planes are written sequentially). About half of each rotated image is pure padding;
-//! those pixels are written once ([`Preprocessor::prepare`]) and never again, because the
-//! input buffer lives as long as the session. Per call the heightmap is packed into a buffer with a
-//! one-cell zero border (so taps just outside the heightmap read 0 without a branch) with
-//! the four channels interleaved (one tap = one 16-byte load), and the maps are replayed.
-//! Nothing is allocated per call.
+//! The sampling geometry is built once ([`Preprocessor::new`]): for every rotated row, the
+//! one interval of pixels whose four bilinear taps touch the heightmap (the rotated square
+//! is convex), cut into vertical strips, each stored as its first pixel's source position
+//! in 32.32 fixed point. Along a rotated row the source position moves by the constant
+//! `(cos, sin)`, so per pixel one integer add gives the tap and its fractional offsets
+//! exactly (to 2^-32 px), with no per-pixel table to stream from memory. About half of each
+//! rotated image is pure padding; those pixels are written once ([`Preprocessor::prepare`])
+//! and never again, because the input buffer lives as long as the session.
+//!
+//! Per call the heightmap is packed into a buffer with a one-cell zero border (so taps just
+//! outside the heightmap read 0 without a branch) with the four channels interleaved (one
+//! tap = one 16-byte load), and the strips are replayed. On x86_64, four pixels are
+//! interpolated as four 4-channel SSE registers, transposed, and stored as four 4-pixel
+//! runs into the r, g, b and height planes. Nothing is allocated per call.
 
 use hpsg_calib::heightmap::Heightmap;
 
@@ -43,16 +48,11 @@ use crate::rotation::RotationFrame;
 /// Width of the vertical strips the rotated images are written in (see `new`).
 const STRIP: usize = 32;
 
-/// One precomputed bilinear sample of the pre-processing map.
-#[derive(Debug, Clone, Copy)]
-struct PreTap {
-    /// Index of the top-left tap in the bordered source (`(y0 + 1) * (S + 2) + (x0 + 1)`).
-    src: u32,
-    /// Fractional x offset in [0, 1).
-    fx: f32,
-    /// Fractional y offset in [0, 1).
-    fy: f32,
-}
+/// Fractional bits of the fixed-point source positions.
+const FRAC_BITS: u32 = 32;
+const ONE: f64 = (1u64 << FRAC_BITS) as f64;
+const FRAC_MASK: i64 = (1i64 << FRAC_BITS) - 1;
+const INV_ONE: f32 = 1.0 / (1u64 << FRAC_BITS) as f32;
 
 /// A contiguous run of heightmap-dependent pixels in one rotated row (the rotated
 /// heightmap square is convex, so each row meets it in one interval), cut into strips.
@@ -60,10 +60,12 @@ struct PreTap {
 struct PreSpan {
     /// First pixel, `qy * P + qx_start`.
     dst: u32,
-    /// Number of pixels (and taps).
+    /// Number of pixels.
     len: u32,
-    /// Index of the span's first tap in `taps`.
-    tap: u32,
+    /// Source position of the first pixel in the bordered heightmap (x = column + 1,
+    /// y = row + 1), 32.32 fixed point.
+    x: i64,
+    y: i64,
 }
 
 /// Builds the `[8, 4, P, P]` input batch from a heightmap. See the module docs.
@@ -76,14 +78,15 @@ pub struct Preprocessor {
     src_stride: usize,
     /// Bordered, channel-interleaved raw values; the border is always 0.
     src: Vec<[f32; INPUT_CHANNELS]>,
-    taps: Vec<PreTap>,
     spans: Vec<PreSpan>,
-    /// `spans[ranges[i].0..ranges[i].1]` belong to rotation `i`.
+    /// Per rotation: `spans[ranges[i].0..ranges[i].1]`, and the source step per rotated
+    /// pixel along a row, `(cos, sin)` in 32.32 fixed point.
     ranges: [(usize, usize); ROTATIONS],
+    steps: [(i64, i64); ROTATIONS],
 }
 
 impl Preprocessor {
-    /// Builds the sampling maps for a frame and a normalisation (a few ms; done once).
+    /// Builds the sampling geometry for a frame and a normalisation (a few ms; done once).
     pub fn new(frame: RotationFrame, norm: &Normalisation) -> Self {
         let s = frame.heightmap_size();
         let p = frame.padded_size();
@@ -98,33 +101,38 @@ impl Preprocessor {
         scale[3] = 1.0 / norm.height_std;
         offset[3] = -norm.height_mean / norm.height_std;
 
-        let mut taps = Vec::with_capacity(ROTATIONS * p * p * 6 / 10);
-        let mut spans = Vec::with_capacity(ROTATIONS * p);
+        let mut spans = Vec::with_capacity(ROTATIONS * p * p.div_ceil(STRIP));
         let mut ranges = [(0, 0); ROTATIONS];
-        let last = s as i64 - 1;
-        // The tap of rotated pixel (qx, qy), or None where all four taps fall outside
-        // the heightmap (pure padding).
-        let tap = |i: usize, qx: usize, qy: usize| {
+        let mut steps = [(0, 0); ROTATIONS];
+        // Bordered source position of rotated pixel (qx, qy) in f64.
+        let position = |i: usize, qx: usize, qy: usize| {
             let (px, py) = frame.rotated_to_padded(i, qx as f64, qy as f64);
-            let (hx, hy) = (px - pad, py - pad);
-            let (x0, y0) = (hx.floor(), hy.floor());
-            let (xi, yi) = (x0 as i64, y0 as i64);
-            if xi < -1 || xi > last || yi < -1 || yi > last {
-                return None;
-            }
-            Some(PreTap {
-                src: ((yi + 1) as usize * src_stride + (xi + 1) as usize) as u32,
-                fx: (hx - x0) as f32,
-                fy: (hy - y0) as f32,
-            })
+            (px - pad + 1.0, py - pad + 1.0)
         };
-        for (i, range) in ranges.iter_mut().enumerate() {
+        // Whether a fixed-point position has its top-left tap inside the bordered source
+        // (`0..=S` on both axes), i.e. at least one of its four taps on the heightmap.
+        let inside =
+            |x: i64, y: i64| (0..=s as i64).contains(&(x >> FRAC_BITS)) && (0..=s as i64).contains(&(y >> FRAC_BITS));
+        let fixed = |v: f64| (v * ONE).round() as i64;
+        for i in 0..ROTATIONS {
+            let (cos, sin) = frame.cos_sin(i);
+            let step = (fixed(cos), fixed(sin));
+            steps[i] = step;
+            let at = |qx: usize, qy: usize| {
+                let (x, y) = position(i, qx, qy);
+                (fixed(x), fixed(y))
+            };
             let start = spans.len();
-            // The heightmap pixels of each rotated row form one interval [first, end).
+            // The pixels of each rotated row whose taps touch the heightmap form one
+            // interval [first, end) (convexity).
             let rows: Vec<Option<(usize, usize)>> = (0..p)
                 .map(|qy| {
-                    let first = (0..p).find(|&qx| tap(i, qx, qy).is_some())?;
-                    let end = (first..p).rev().find(|&qx| tap(i, qx, qy).is_some()).map_or(first, |e| e + 1);
+                    let hit = |qx: usize| {
+                        let (x, y) = at(qx, qy);
+                        inside(x, y)
+                    };
+                    let first = (0..p).find(|&qx| hit(qx))?;
+                    let end = (first..p).rev().find(|&qx| hit(qx)).map_or(first, |e| e + 1);
                     Some((first, end))
                 })
                 .collect();
@@ -139,25 +147,33 @@ impl Preprocessor {
                     if a >= b {
                         continue;
                     }
-                    spans.push(PreSpan { dst: (qy * p + a) as u32, len: (b - a) as u32, tap: taps.len() as u32 });
-                    // Convexity makes every pixel of [first, end) a heightmap pixel; should
-                    // rounding ever leave a padding pixel inside, tap 0 with weight 1 reads
-                    // the border's 0, which is exactly the padding value.
-                    taps.extend((a..b).map(|qx| tap(i, qx, qy).unwrap_or(PreTap { src: 0, fx: 0.0, fy: 0.0 })));
+                    let (x, y) = at(a, qy);
+                    // Stepping from the strip's first pixel lands where the direct
+                    // computation does to a few 2^-32 px; the interval is convex, so if
+                    // its last pixel is inside, every pixel is. Should rounding put the
+                    // last one a hair outside, it is left as padding (its taps on the
+                    // heightmap then weigh ~2^-32).
+                    let mut len = b - a;
+                    while len > 0 && !inside(x + (len - 1) as i64 * step.0, y + (len - 1) as i64 * step.1) {
+                        len -= 1;
+                    }
+                    if len > 0 {
+                        spans.push(PreSpan { dst: (qy * p + a) as u32, len: len as u32, x, y });
+                    }
                 }
             }
-            *range = (start, spans.len());
+            ranges[i] = (start, spans.len());
         }
-        taps.shrink_to_fit();
+        spans.shrink_to_fit();
         Self {
             frame,
             scale,
             offset,
             src_stride,
             src: vec![[0.0; INPUT_CHANNELS]; src_stride * src_stride],
-            taps,
             spans,
             ranges,
+            steps,
         }
     }
 
@@ -201,31 +217,22 @@ impl Preprocessor {
         self.check_out(out)?;
         self.load(hm)?;
         let pp = self.frame.padded_size().pow(2);
-        let w = self.src_stride;
-        let src = &self.src;
-        let (scale, offset) = (self.scale, self.offset);
+        let kernel = Kernel {
+            src: &self.src,
+            stride: self.src_stride,
+            max: self.frame.heightmap_size() as i64,
+            scale: self.scale,
+            offset: self.offset,
+        };
         for (i, batch) in out.chunks_exact_mut(INPUT_CHANNELS * pp).enumerate() {
             let (r, rest) = batch.split_at_mut(pp);
             let (g, rest) = rest.split_at_mut(pp);
             let (b, h) = rest.split_at_mut(pp);
             let (start, end) = self.ranges[i];
             for span in &self.spans[start..end] {
-                let (d, n, t) = (span.dst as usize, span.len as usize, span.tap as usize);
-                let outs = r[d..d + n].iter_mut().zip(&mut g[d..d + n]).zip(&mut b[d..d + n]).zip(&mut h[d..d + n]);
-                for (tap, (((r, g), b), h)) in self.taps[t..t + n].iter().zip(outs) {
-                    // One bounds check for all four taps: the window from the top-left to
-                    // the bottom-right tap is `w + 2` long.
-                    let base = tap.src as usize;
-                    let quad = &src[base..base + w + 2];
-                    let (a, bb, c, dd) = (&quad[0], &quad[1], &quad[w], &quad[w + 1]);
-                    let (fx, fy) = (tap.fx, tap.fy);
-                    let (w00, w01, w10, w11) = ((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy);
-                    let v = bilerp4(a, bb, c, dd, [w00, w01, w10, w11], &scale, &offset);
-                    *r = v[0];
-                    *g = v[1];
-                    *b = v[2];
-                    *h = v[3];
-                }
+                let (d, n) = (span.dst as usize, span.len as usize);
+                let planes = [&mut r[d..d + n], &mut g[d..d + n], &mut b[d..d + n], &mut h[d..d + n]];
+                kernel.span(span.x, span.y, self.steps[i], planes);
             }
         }
         Ok(())
@@ -270,34 +277,126 @@ impl Preprocessor {
 
 type Px = [f32; INPUT_CHANNELS];
 
-/// `(a*w0 + b*w1 + c*w2 + d*w3) * scale + offset` on whole 4-channel pixels.
-///
-/// On x86_64 this uses SSE, which every x86_64 CPU has (it is part of the baseline
-/// target, so no runtime detection is needed): one 4-lane register per pixel instead of
-/// 16 scalar lanes, which LLVM does not find on its own here (measured ~1.6x on the whole
-/// pre-processing). Elsewhere the same arithmetic runs lane by lane.
-#[inline(always)]
-fn bilerp4(a: &Px, b: &Px, c: &Px, d: &Px, w: [f32; 4], scale: &Px, offset: &Px) -> Px {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{__m128, _mm_add_ps, _mm_loadu_ps, _mm_mul_ps, _mm_set1_ps, _mm_storeu_ps};
-        // SAFETY: every pointer comes from a reference to a `[f32; 4]`, so each 16-byte
-        // unaligned load/store stays inside one valid array; SSE is enabled on all
-        // x86_64 targets.
-        unsafe {
-            let ld = |p: &Px| -> __m128 { _mm_loadu_ps(p.as_ptr()) };
-            let sum = _mm_add_ps(
-                _mm_add_ps(_mm_mul_ps(ld(a), _mm_set1_ps(w[0])), _mm_mul_ps(ld(b), _mm_set1_ps(w[1]))),
-                _mm_add_ps(_mm_mul_ps(ld(c), _mm_set1_ps(w[2])), _mm_mul_ps(ld(d), _mm_set1_ps(w[3]))),
-            );
-            let mut out = [0.0; INPUT_CHANNELS];
-            _mm_storeu_ps(out.as_mut_ptr(), _mm_add_ps(_mm_mul_ps(sum, ld(scale)), ld(offset)));
-            out
+/// The per-call sampling of one strip: bordered source, normalisation.
+struct Kernel<'a> {
+    src: &'a [Px],
+    stride: usize,
+    /// Largest top-left tap coordinate, `S` (bordered).
+    max: i64,
+    scale: Px,
+    offset: Px,
+}
+
+impl Kernel<'_> {
+    /// The top-left tap of a fixed-point position and the four bilinear weights. The
+    /// clamp keeps every read inside the bordered source whatever the position (the build
+    /// keeps positions inside, so it never changes a value).
+    #[inline(always)]
+    fn taps(&self, x: i64, y: i64) -> (usize, [f32; 4]) {
+        let (x0, y0) = ((x >> FRAC_BITS).clamp(0, self.max), (y >> FRAC_BITS).clamp(0, self.max));
+        let fx = (x & FRAC_MASK) as f32 * INV_ONE;
+        let fy = (y & FRAC_MASK) as f32 * INV_ONE;
+        let base = y0 as usize * self.stride + x0 as usize;
+        (base, [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy])
+    }
+
+    /// One pixel, all four channels, normalised (portable arithmetic).
+    #[inline(always)]
+    fn pixel(&self, x: i64, y: i64) -> Px {
+        let (base, w) = self.taps(x, y);
+        // One bounds check for all four taps: the window from the top-left to the
+        // bottom-right tap is `stride + 2` long.
+        let quad = &self.src[base..base + self.stride + 2];
+        let (a, b, c, d) = (&quad[0], &quad[1], &quad[self.stride], &quad[self.stride + 1]);
+        std::array::from_fn(|k| {
+            (a[k] * w[0] + b[k] * w[1] + c[k] * w[2] + d[k] * w[3]) * self.scale[k] + self.offset[k]
+        })
+    }
+
+    /// Fills one strip of the four planes (`out[k]` = channel `k`, all the same length),
+    /// starting at source position `(x, y)` and moving by `step` per pixel.
+    #[inline(always)]
+    fn span(&self, x: i64, y: i64, step: (i64, i64), out: [&mut [f32]; INPUT_CHANNELS]) {
+        #[cfg(target_arch = "x86_64")]
+        self.span_sse(x, y, step, out);
+        #[cfg(not(target_arch = "x86_64"))]
+        self.span_portable(x, y, step, out);
+    }
+
+    /// [`Self::span`] pixel by pixel, lane by lane: the arithmetic of non-x86 targets, and
+    /// the reference the SSE path is tested against.
+    #[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+    fn span_portable(&self, mut x: i64, mut y: i64, step: (i64, i64), out: [&mut [f32]; INPUT_CHANNELS]) {
+        let [r, g, b, h] = out;
+        for (((r, g), b), h) in r.iter_mut().zip(g.iter_mut()).zip(b.iter_mut()).zip(h.iter_mut()) {
+            let v = self.pixel(x, y);
+            (*r, *g, *b, *h) = (v[0], v[1], v[2], v[3]);
+            x += step.0;
+            y += step.1;
         }
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        std::array::from_fn(|k| (a[k] * w[0] + b[k] * w[1] + c[k] * w[2] + d[k] * w[3]) * scale[k] + offset[k])
+
+    /// [`Self::span`] with SSE, which every x86_64 CPU has (part of the baseline target,
+    /// no runtime detection): one 4-lane register per pixel (LLVM does not find this on
+    /// its own), and four pixels at a time transposed into one 4-wide store per plane
+    /// instead of sixteen scalar stores.
+    #[cfg(target_arch = "x86_64")]
+    fn span_sse(&self, mut x: i64, mut y: i64, step: (i64, i64), out: [&mut [f32]; INPUT_CHANNELS]) {
+        use std::arch::x86_64::{
+            __m128, _mm_add_ps, _mm_loadu_ps, _mm_movehl_ps, _mm_movelh_ps, _mm_mul_ps, _mm_set1_ps, _mm_storeu_ps,
+            _mm_unpackhi_ps, _mm_unpacklo_ps,
+        };
+        let [r, g, b, h] = out;
+        let n = r.len().min(g.len()).min(b.len()).min(h.len());
+        let stride = self.stride;
+        // SAFETY: SSE is part of the x86_64 baseline. Every load reads a whole `[f32; 4]`
+        // element (of `self` or of `quad`, a bounds-checked slice of the source); every
+        // store writes a 4-element slice taken (bounds checked) just before it.
+        let mut k = unsafe {
+            let ld = |p: &Px| -> __m128 { _mm_loadu_ps(p.as_ptr()) };
+            let (scale, offset) = (ld(&self.scale), ld(&self.offset));
+            let px = |x: i64, y: i64| -> __m128 {
+                let (base, w) = self.taps(x, y);
+                let quad = &self.src[base..base + stride + 2];
+                let top = _mm_add_ps(
+                    _mm_mul_ps(ld(&quad[0]), _mm_set1_ps(w[0])),
+                    _mm_mul_ps(ld(&quad[1]), _mm_set1_ps(w[1])),
+                );
+                let bottom = _mm_add_ps(
+                    _mm_mul_ps(ld(&quad[stride]), _mm_set1_ps(w[2])),
+                    _mm_mul_ps(ld(&quad[stride + 1]), _mm_set1_ps(w[3])),
+                );
+                _mm_add_ps(_mm_mul_ps(_mm_add_ps(top, bottom), scale), offset)
+            };
+            let mut k = 0;
+            while k + 4 <= n {
+                let p0 = px(x, y);
+                let p1 = px(x + step.0, y + step.1);
+                let p2 = px(x + 2 * step.0, y + 2 * step.1);
+                let p3 = px(x + 3 * step.0, y + 3 * step.1);
+                x += 4 * step.0;
+                y += 4 * step.1;
+                // 4x4 transpose: rows are pixels (r g b h), columns become the planes.
+                let t0 = _mm_unpacklo_ps(p0, p1); // r0 r1 g0 g1
+                let t1 = _mm_unpacklo_ps(p2, p3); // r2 r3 g2 g3
+                let t2 = _mm_unpackhi_ps(p0, p1); // b0 b1 h0 h1
+                let t3 = _mm_unpackhi_ps(p2, p3); // b2 b3 h2 h3
+                let (rs, gs, bs, hs) = (&mut r[k..k + 4], &mut g[k..k + 4], &mut b[k..k + 4], &mut h[k..k + 4]);
+                _mm_storeu_ps(rs.as_mut_ptr(), _mm_movelh_ps(t0, t1));
+                _mm_storeu_ps(gs.as_mut_ptr(), _mm_movehl_ps(t1, t0));
+                _mm_storeu_ps(bs.as_mut_ptr(), _mm_movelh_ps(t2, t3));
+                _mm_storeu_ps(hs.as_mut_ptr(), _mm_movehl_ps(t3, t2));
+                k += 4;
+            }
+            k
+        };
+        while k < n {
+            let v = self.pixel(x, y);
+            (r[k], g[k], b[k], h[k]) = (v[0], v[1], v[2], v[3]);
+            x += step.0;
+            y += step.1;
+            k += 1;
+        }
     }
 }
 
@@ -377,5 +476,96 @@ mod tests {
         hm.valid.pop();
         assert!(matches!(p.write(&hm, &mut out), Err(ModelError::Heightmap(HeightmapError::BufferLength { .. }))));
         assert!(matches!(p.write(&Heightmap::new(224), &mut out[1..]), Err(ModelError::Config(_))));
+    }
+
+    /// The direct definition, in f64: rotated pixel q reads the zero-padded heightmap at
+    /// `c + R(theta)(q - c)`, bilinear, "nothing" outside; then normalised.
+    fn direct(frame: &RotationFrame, hm: &Heightmap, n: &Normalisation, i: usize, qx: usize, qy: usize) -> [f64; 4] {
+        let s = frame.heightmap_size() as i64;
+        let pad = frame.pad() as f64;
+        let (px, py) = frame.rotated_to_padded(i, qx as f64, qy as f64);
+        let (hx, hy) = (px - pad, py - pad);
+        let (x0, y0) = (hx.floor(), hy.floor());
+        let (fx, fy) = (hx - x0, hy - y0);
+        let raw = |x: i64, y: i64| -> [f64; 4] {
+            if x < 0 || y < 0 || x >= s || y >= s {
+                return [0.0; 4];
+            }
+            let c = (y * s + x) as usize;
+            let h = if hm.valid[c] && hm.height[c].is_finite() { f64::from(hm.height[c].max(0.0)) } else { 0.0 };
+            [f64::from(hm.color[3 * c]), f64::from(hm.color[3 * c + 1]), f64::from(hm.color[3 * c + 2]), h]
+        };
+        let (x0, y0) = (x0 as i64, y0 as i64);
+        let (a, b, c, d) = (raw(x0, y0), raw(x0 + 1, y0), raw(x0, y0 + 1), raw(x0 + 1, y0 + 1));
+        std::array::from_fn(|k| {
+            let v = a[k] * (1.0 - fx) * (1.0 - fy) + b[k] * fx * (1.0 - fy) + c[k] * (1.0 - fx) * fy + d[k] * fx * fy;
+            if k < 3 {
+                (v / 255.0 - f64::from(n.color_mean[k])) / f64::from(n.color_std[k])
+            } else {
+                (v - f64::from(n.height_mean)) / f64::from(n.height_std)
+            }
+        })
+    }
+
+    /// A heightmap with sharp edges in every channel (worst case for position errors).
+    fn busy_heightmap(size: usize) -> Heightmap {
+        let mut hm = Heightmap::new(size);
+        for i in 0..size * size {
+            let (row, col) = (i / size, i % size);
+            let on = (row / 7 + col / 5) % 2 == 0;
+            hm.height[i] = if on { 0.05 + (i % 13) as f32 * 0.004 } else { 0.0 };
+            hm.valid[i] = i % 31 != 0;
+            hm.color[3 * i] = if on { 255 } else { 0 };
+            hm.color[3 * i + 1] = (i * 7 % 256) as u8;
+            hm.color[3 * i + 2] = (row * 3 % 256) as u8;
+        }
+        hm.height[17] = f32::INFINITY;
+        hm
+    }
+
+    #[test]
+    fn every_rotation_matches_the_direct_definition() {
+        let frame = RotationFrame::new(224, 320).unwrap();
+        let n = Normalisation::VPG;
+        let mut p = Preprocessor::new(frame.clone(), &n);
+        let hm = busy_heightmap(224);
+        let mut out = vec![0.0; p.input_len()];
+        p.process(&hm, &mut out).unwrap();
+        let pp = 320 * 320;
+        let mut worst = 0.0f64;
+        for i in 0..ROTATIONS {
+            for qy in 0..320 {
+                for qx in 0..320 {
+                    let want = direct(&frame, &hm, &n, i, qx, qy);
+                    for (k, w) in want.iter().enumerate() {
+                        let got = f64::from(out[(i * 4 + k) * pp + qy * 320 + qx]);
+                        worst = worst.max((got - w).abs());
+                    }
+                }
+            }
+        }
+        // The parity test's tolerance against Python is 1e-4; this leaves room for f32.
+        assert!(worst < 2e-5, "largest difference from the direct definition: {worst}");
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn sse_and_portable_strips_agree() {
+        let mut p = pre();
+        p.load(&busy_heightmap(224)).unwrap();
+        let k = Kernel { src: &p.src, stride: p.src_stride, max: 224, scale: p.scale, offset: p.offset };
+        for (i, span) in p.spans.iter().enumerate().step_by(97) {
+            let rotation = p.ranges.iter().position(|&(a, b)| (a..b).contains(&i)).unwrap();
+            let n = span.len as usize;
+            let mut a = vec![vec![0.0f32; n]; 4];
+            let mut b = vec![vec![0.0f32; n]; 4];
+            let [a0, a1, a2, a3] = &mut a[..] else { unreachable!() };
+            k.span_sse(span.x, span.y, p.steps[rotation], [a0, a1, a2, a3]);
+            let [b0, b1, b2, b3] = &mut b[..] else { unreachable!() };
+            k.span_portable(span.x, span.y, p.steps[rotation], [b0, b1, b2, b3]);
+            for (x, y) in a.iter().flatten().zip(b.iter().flatten()) {
+                assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "span {i}: {x} vs {y}");
+            }
+        }
     }
 }

@@ -150,6 +150,13 @@ pub struct Selection {
     pub mode: SelectionMode,
 }
 
+impl Selection {
+    /// The coin said exploit: the argmax itself.
+    pub fn greedy(greedy: ScoredAction) -> Self {
+        Self { action: greedy, greedy, mode: SelectionMode::Greedy }
+    }
+}
+
 /// Seeded ε-greedy selection with the paper's exploration rule.
 #[derive(Debug, Clone)]
 pub struct Explorer {
@@ -172,17 +179,29 @@ impl Explorer {
     /// the argmax. Draws exactly one random number per call. `None` only if every cell is
     /// masked.
     pub fn select(&mut self, q: QView<'_>, epsilon: f64) -> Option<Selection> {
-        let coin: f64 = self.rng.r#gen();
+        let explore = self.coin(epsilon);
         let greedy = argmax(q)?;
+        Some(if explore { self.explore(q, greedy) } else { Selection::greedy(greedy) })
+    }
+
+    /// The coin of [`Self::select`] on its own, for a caller that has the argmax without
+    /// the maps ([`crate::Pipeline::infer_best_timed`]) and builds them only to explore:
+    /// `true` = explore. Draws exactly one random number, as `select` does, so both
+    /// ways replay identically from the seed.
+    pub fn coin(&mut self, epsilon: f64) -> bool {
+        let coin: f64 = self.rng.r#gen();
         // NaN epsilon means "never explore" rather than an arbitrary outcome.
         let eps = if epsilon.is_nan() { 0.0 } else { epsilon.clamp(0.0, 1.0) };
-        if coin >= eps {
-            return Some(Selection { action: greedy, greedy, mode: SelectionMode::Greedy });
-        }
-        Some(match best_distinct(q, &[greedy], &self.rule) {
+        coin < eps
+    }
+
+    /// The exploratory selection once the coin said explore: the best action distinct
+    /// from `greedy` (the argmax of `q`), or `greedy` itself if none is.
+    pub fn explore(&self, q: QView<'_>, greedy: ScoredAction) -> Selection {
+        match best_distinct(q, &[greedy], &self.rule) {
             Some(action) => Selection { action, greedy, mode: SelectionMode::Explore },
             None => Selection { action: greedy, greedy, mode: SelectionMode::ExploreFallback },
-        })
+        }
     }
 
     /// [`candidates`] with this selector's rule (no randomness involved).

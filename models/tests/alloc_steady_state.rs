@@ -1,5 +1,5 @@
 //! Steady state allocates nothing: a counting global allocator proves that
-//! `Pipeline::infer` + `argmax` + exploration + candidates make **zero** Rust heap
+//! `Pipeline::infer` (or `infer_best_timed` + the maps on demand) + `argmax` + exploration + candidates make **zero** Rust heap
 //! allocations (and frees) per call, at 1 and 2 intra-op threads.
 //!
 //! ONNX Runtime's C++ core allocates through `malloc`, which a Rust global allocator
@@ -193,8 +193,15 @@ fn measure(threads: usize) {
     let mut sink = 0.0f32;
     for i in 0..CALLS {
         let hm = &scenes[(i % 2) as usize];
-        let q = p.infer(hm).unwrap();
-        let greedy = argmax(q.view()).unwrap();
+        // Every other call the cell's greedy path: the argmax from the post-processing
+        // pass, then the maps built on demand (exploration, candidates).
+        let greedy = if i % 4 < 2 {
+            p.infer(hm).unwrap();
+            argmax(p.qmaps().unwrap().view()).unwrap()
+        } else {
+            p.infer_best_timed(hm).unwrap().1.unwrap()
+        };
+        let q = p.qmaps().unwrap();
         let sel = explorer.select(q.view(), 0.5).unwrap();
         candidates(q.view(), 4, &ExplorationRule::PAPER, &mut cands);
         sink += greedy.q + sel.action.q + cands[3].q;

@@ -21,7 +21,7 @@ fn infer_select_and_mask() {
     let hm = blocks_heightmap(224, 10, 5);
     let t = p.infer_timed(&hm).unwrap();
     assert!(t.ort > std::time::Duration::ZERO);
-    let q = p.qmaps();
+    let q = p.qmaps().unwrap();
     // Masked exactly where the heightmap has no valid depth; finite elsewhere.
     for r in 0..ROTATIONS {
         for (i, (&v, &valid)) in q.rotation(r).iter().zip(&hm.valid).enumerate() {
@@ -42,7 +42,23 @@ fn infer_select_and_mask() {
     let first = q.as_slice().to_vec();
     p.infer(&blocks_heightmap(224, 3, 99)).unwrap();
     p.infer(&hm).unwrap();
-    assert_eq!(p.qmaps().as_slice(), &first[..]);
+    assert_eq!(p.qmaps().unwrap().as_slice(), &first[..]);
+}
+
+#[test]
+fn greedy_path_gives_the_argmax_and_the_same_maps_on_demand() {
+    let mut p = pipeline(1);
+    for seed in [5, 6, 7] {
+        let hm = blocks_heightmap(224, 10, seed);
+        let full = p.infer(&hm).unwrap().clone();
+        let (t, best) = p.infer_best_timed(&hm).unwrap();
+        assert!(t.ort > std::time::Duration::ZERO);
+        assert_eq!(best, argmax(full.view()), "seed {seed}");
+        // Another frame in between: the maps asked for now are of the last frame.
+        p.infer_best_timed(&blocks_heightmap(224, 3, 99)).unwrap();
+        p.infer_best_timed(&hm).unwrap();
+        assert_eq!(p.qmaps().unwrap(), &full, "seed {seed}");
+    }
 }
 
 #[test]
@@ -99,16 +115,17 @@ fn inspect_overlay_and_bench() {
     let hm = blocks_heightmap(224, 10, 1);
     p.infer(&hm).unwrap();
     let mut explorer = Explorer::new(1, ExplorationRule::PAPER);
-    let sel = explorer.select(p.qmaps().view(), 0.0).unwrap();
+    let sel = explorer.select(p.qmaps().unwrap().view(), 0.0).unwrap();
     let mut cands = Vec::new();
-    explorer.candidates(p.qmaps().view(), 4, &mut cands);
+    explorer.candidates(p.qmaps().unwrap().view(), 4, &mut cands);
     let others: Vec<_> = cands[1..].iter().map(|c| c.action).collect();
-    let img = render_overlay(&hm, p.qmaps(), Some(&sel.action.action), &others, &OverlayStyle::default()).unwrap();
+    let img =
+        render_overlay(&hm, p.qmaps().unwrap(), Some(&sel.action.action), &others, &OverlayStyle::default()).unwrap();
     assert_eq!((img.width, img.height), (3 * 224 + 16, 3 * 224 + 16));
     let png = encode_png(&img).unwrap();
     assert_eq!(&png[1..4], b"PNG");
     let png_path = dir.path().join("overlay.png");
-    write_overlay_png(&png_path, &hm, p.qmaps(), Some(&sel.action.action), &others).unwrap();
+    write_overlay_png(&png_path, &hm, p.qmaps().unwrap(), Some(&sel.action.action), &others).unwrap();
     assert!(std::fs::metadata(&png_path).unwrap().len() > 1000);
 
     let report = bench(&mut p, &hm, 5, 1).unwrap();

@@ -109,11 +109,12 @@ fn run_on_frame(a: RunArgs) -> anyhow::Result<()> {
     let times = p.infer_timed(&hm).context("running the model")?;
     let kind = p.contract().kind;
     // A reward model's maps are logits; its rewards are the contract's reward_of_logit.
+    let maps = p.qmaps()?;
     let mut rewards;
     let q = match kind {
-        ModelKind::Policy => p.qmaps(),
+        ModelKind::Policy => maps,
         ModelKind::Reward => {
-            rewards = p.qmaps().clone();
+            rewards = maps.clone();
             for v in rewards.as_mut_slice() {
                 if v.is_finite() {
                     *v = hpsg_models::contract::reward_of_logit(*v);
