@@ -18,13 +18,14 @@ use hpsg_calib::grasp::{GraspError, GraspPlan, plan_action};
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_calib::projection::HeightmapProjector;
 use hpsg_hal::devices::GraspPrimitiveConfig;
-use hpsg_hal::frame::{FrameLimits, FrameStats, FrameValidator, monotonic_now_ns};
+use hpsg_hal::frame::{FrameLimits, FrameStats, FrameValidator, RgbdFrame, monotonic_now_ns};
 use hpsg_hal::kinematics::Joints;
 use hpsg_hal::transport::{FrameSubscriber, SubscriberOptions, WaitOutcome};
 use hpsg_models::Pipeline;
 use hpsg_models::error::ModelError;
 use hpsg_models::qmaps::QMaps;
 use hpsg_models::select::{ExplorationRule, Explorer, ScoredAction, Selection};
+use std::ops::Deref;
 use std::time::{Duration, Instant};
 
 /// What the supervisor asks for: a grasp planned from a frame captured after
@@ -98,6 +99,34 @@ pub struct Perception {
 /// Candidates tried when the selected action cannot be planned (argmax + 3 distinct, the
 /// same rule as exploration).
 const MAX_CANDIDATES: usize = 4;
+
+/// One cycle's stage times and whether any stage missed its budget.
+#[derive(Debug, Clone, Copy)]
+struct CycleMarks {
+    stage_ms: [f64; 9],
+    over_budget: bool,
+    budgets: StageBudgets,
+}
+
+impl CycleMarks {
+    fn new(budgets: StageBudgets) -> Self {
+        Self { stage_ms: [0.0; 9], over_budget: false, budgets }
+    }
+
+    /// Records `d` for `stage`; a stage over its budget marks the cycle for discarding.
+    fn mark(&mut self, hist: &mut StageHistograms, stage: Stage, d: Duration) {
+        let ms = d.as_secs_f64() * 1e3;
+        self.stage_ms[stage.index()] = ms;
+        hist.record(stage, d);
+        if let Some(budget) = self.budgets.of(stage)
+            && ms > budget
+        {
+            hist.record_miss(stage);
+            self.over_budget = true;
+            tracing::warn!(stage = stage.name(), ms, budget_ms = budget, "stage over budget: result will be discarded");
+        }
+    }
+}
 
 impl Perception {
     /// Open the camera service and take ownership of the loaded model. Call in the thread
@@ -198,38 +227,40 @@ impl Perception {
     /// One cycle on the next frame. `Ok(None)`: no usable result from this frame (too early,
     /// rejected, stale); the caller tries the next one.
     fn cycle(&mut self, req: &PerceptionRequest, wait: Duration) -> Result<Option<PlannedGrasp>, PerceptionFault> {
-        let mut stage_ms = [0.0f64; 9];
-        let mut over_budget = false;
-        let budgets = self.budgets;
-        let mut mark = |hist: &mut StageHistograms, stage: Stage, d: Duration| {
-            let ms = d.as_secs_f64() * 1e3;
-            stage_ms[stage.index()] = ms;
-            hist.record(stage, d);
-            if let Some(budget) = budgets.of(stage)
-                && ms > budget
-            {
-                hist.record_miss(stage);
-                over_budget = true;
-                tracing::warn!(
-                    stage = stage.name(),
-                    ms,
-                    budget_ms = budget,
-                    "stage over budget: result will be discarded"
-                );
-            }
-        };
-
+        let mut marks = CycleMarks::new(self.budgets);
         let t_wait = Instant::now();
         let frame = match self.subscriber.wait_for_frame(wait).map_err(|e| PerceptionFault::Transport(e.to_string()))? {
             WaitOutcome::Frame(f) => f,
             WaitOutcome::Timeout | WaitOutcome::Interrupted => return Ok(None),
         };
-        mark(&mut self.histograms, Stage::Wait, t_wait.elapsed());
+        marks.mark(&mut self.histograms, Stage::Wait, t_wait.elapsed());
         if frame.new_publisher {
             tracing::warn!("camera restarted (new publisher): frame sequence reset");
             self.validator.reset_sequence();
         }
+        self.process(frame, req, marks)
+    }
 
+    /// One cycle on a frame already in memory, without waiting on the camera service: the
+    /// cell's own stages from validation to the plan, for recorded frames (`hpsg bench
+    /// compare`). `Ok(None)` as for a cycle: rejected, too early or over budget.
+    pub fn process_frame(
+        &mut self,
+        frame: &RgbdFrame,
+        req: &PerceptionRequest,
+    ) -> Result<Option<PlannedGrasp>, PerceptionFault> {
+        self.process(frame, req, CycleMarks::new(self.budgets))
+    }
+
+    /// The stages after the wait. `frame` is dropped (its shared-memory sample released)
+    /// as soon as the heightmap is made.
+    fn process<F: Deref<Target = RgbdFrame>>(
+        &mut self,
+        frame: F,
+        req: &PerceptionRequest,
+        mut marks: CycleMarks,
+    ) -> Result<Option<PlannedGrasp>, PerceptionFault> {
+        let mut mark = |hist: &mut StageHistograms, stage: Stage, d: Duration| marks.mark(hist, stage, d);
         let t = Instant::now();
         let view = match self.validator.validate(&frame, monotonic_now_ns()) {
             Ok(v) => v,
@@ -315,6 +346,7 @@ impl Perception {
         };
         let planned_ns = monotonic_now_ns();
         let e2e = Duration::from_nanos(planned_ns.saturating_sub(capture_ns));
+        let CycleMarks { mut stage_ms, over_budget, .. } = marks;
         stage_ms[Stage::FrameToGrasp.index()] = e2e.as_secs_f64() * 1e3;
         self.histograms.record(Stage::FrameToGrasp, e2e);
         if over_budget {

@@ -55,3 +55,51 @@ fn run_on_a_frame_writes_the_q_map_picture() {
     let bytes = std::fs::read(&png).unwrap();
     assert_eq!(&bytes[1..4], b"PNG");
 }
+
+/// `hpsg bench compare` end to end, short: frames recorded from the twin, the Rust loop
+/// and the Python pipeline (numpy, OpenCV, onnxruntime) on them, the report and chart.
+#[test]
+fn bench_compare_records_frames_and_times_both_sides() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("cmp");
+    let out = hpsg()
+        .args(["bench", "compare", "--scenes", "2", "--cycles", "6", "--warmup", "1", "--python"])
+        .arg(hpsg_e2e::peer_python())
+        .arg("--out")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out_dir.join("compare.json")).unwrap()).unwrap();
+    assert_eq!(report["frame_count"], 2);
+    for stage in ["heightmap", "preprocess", "infer", "postprocess + argmax", "frame_to_grasp"] {
+        let row = report["rows"].as_array().unwrap().iter().find(|r| r["stage"] == stage).unwrap();
+        for side in ["rust", "python"] {
+            let p = &row[side];
+            let (p50, p99) = (p["p50_ms"].as_f64().unwrap(), p["p99_ms"].as_f64().unwrap());
+            assert!(p50 > 0.0 && p99 >= p50, "{stage} {side}: {p}");
+        }
+    }
+    // The end-to-end time contains the inference on both sides.
+    let overhead = report["rust_overhead_p99"].as_f64().unwrap();
+    assert!(overhead > 1.0 && overhead.is_finite(), "{overhead}");
+    assert!(report["argmax_same"].as_u64().unwrap() <= 2);
+    assert_eq!(&std::fs::read(out_dir.join("compare.png")).unwrap()[1..4], b"PNG");
+    let md = std::fs::read_to_string(out_dir.join("compare.md")).unwrap();
+    assert!(md.contains("| frame_to_grasp |"), "{md}");
+
+    // Recorded frames can be replayed; a folder without frames.json is a clear error.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let out = hpsg()
+        .args(["bench", "compare", "--cycles", "1", "--frames"])
+        .arg(&empty)
+        .arg("--out")
+        .arg(dir.path().join("x"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("frames.json"), "{err}");
+}

@@ -31,6 +31,9 @@ use std::time::Instant;
 pub enum BenchCmd {
     /// Frame-to-grasp latency of the perception loop, per stage (p50 / p99 / max).
     Perception(PerceptionArgs),
+    /// The perception loop beside a VPG-style Python pipeline (numpy, OpenCV,
+    /// onnxruntime) on the same model, recorded frames and thread count.
+    Compare(crate::cli::bench_compare::CompareArgs),
 }
 
 #[derive(Debug, Args)]
@@ -85,6 +88,7 @@ fn loadavg() -> Option<f64> {
 pub fn run(cmd: BenchCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         BenchCmd::Perception(a) => perception(a),
+        BenchCmd::Compare(a) => crate::cli::bench_compare::compare(a),
     }
 }
 

@@ -1,6 +1,8 @@
 //! Argument parsing and dispatch for the `hpsg` binary.
 
 mod bench;
+mod bench_chart;
+mod bench_compare;
 mod calib;
 mod camera;
 mod demo;
