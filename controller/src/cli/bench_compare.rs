@@ -291,7 +291,9 @@ fn rust_side(
             })?;
         if i >= warmup {
             for s in stages {
-                samples.get_mut(s.name()).map(|v| v.push(plan.stage_ms[s.index()]));
+                if let Some(v) = samples.get_mut(s.name()) {
+                    v.push(plan.stage_ms[s.index()]);
+                }
             }
             argmax[k].get_or_insert(plan.selection.greedy.action);
         }
