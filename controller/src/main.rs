@@ -16,6 +16,7 @@ mod cli;
 mod config;
 mod motion;
 mod perception;
+mod realtime;
 mod report;
 mod run;
 mod telemetry;

@@ -15,6 +15,7 @@ use crate::config::CellConfig;
 use crate::config::real::RealDeviceConfig;
 use crate::motion::{MotionDone, MotionJob, motion_thread};
 use crate::perception::{Perception, PerceptionFault, PerceptionRequest, PlannedGrasp};
+use crate::realtime::{RtRefused, RtThread};
 use crate::telemetry::{Stage, StageSummary};
 use anyhow::{Context, bail};
 use crossbeam_channel::bounded;
@@ -195,10 +196,24 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
     // stale grasps.
     let (job_tx, job_rx) = bounded::<MotionJob>(1);
     let (done_tx, done_rx) = bounded::<MotionDone>(1);
+    // [realtime]: memory locking now, scheduling and affinity first thing in each thread;
+    // a refusal under `required = true` stops the start before anything moves.
+    let realtime = file.realtime.clone();
+    realtime.apply_process()?;
+    let (motion_ready_tx, motion_ready_rx) = bounded::<Result<(), RtRefused>>(1);
+    let rt = realtime.clone();
     let motion = std::thread::Builder::new()
         .name("motion".into())
-        .spawn(move || motion_thread(guarded, gripper, observer, primitive, job_rx, done_tx))
+        .spawn(move || {
+            if let Err(e) = rt.apply_thread(RtThread::Motion) {
+                let _ = motion_ready_tx.send(Err(e));
+                return Vec::new();
+            }
+            let _ = motion_ready_tx.send(Ok(()));
+            motion_thread(guarded, gripper, observer, primitive, job_rx, done_tx)
+        })
         .context("starting the motion thread")?;
+    motion_ready_rx.recv().context("motion thread ended during start-up")??;
 
     // Perception thread: owns the frame subscriber (iceoryx2 ports stay on their thread).
     let (req_tx, req_rx) = bounded::<PerceptionRequest>(1);
@@ -211,6 +226,10 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
     let perception = std::thread::Builder::new()
         .name("perception".into())
         .spawn(move || -> PerceptionExit {
+            if let Err(e) = realtime.apply_thread(RtThread::Perception) {
+                let _ = ready_tx.send(Err(e.into()));
+                return PerceptionExit { stages: Vec::new(), frames: FrameStats::default() };
+            }
             let mut p = match Perception::for_cell(&cam, budgets, seed, calibration, primitive, pipeline) {
                 Ok(p) => {
                     let _ = ready_tx.send(Ok(()));

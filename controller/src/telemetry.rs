@@ -94,6 +94,7 @@ impl StageHistograms {
                     count: h.len(),
                     p50_ms: stats.median_us / 1e3,
                     p99_ms: stats.p99_us / 1e3,
+                    p999_ms: if h.is_empty() { 0.0 } else { h.value_at_quantile(0.999) as f64 / 1e3 },
                     max_ms: stats.max_us / 1e3,
                     mean_ms: stats.mean_us / 1e3,
                     budget_misses: *misses,
@@ -109,6 +110,8 @@ pub struct StageSummary {
     pub count: u64,
     pub p50_ms: f64,
     pub p99_ms: f64,
+    /// 99.9th percentile: with `p50_ms`, the jitter (`p999_ms - p50_ms`).
+    pub p999_ms: f64,
     pub max_ms: f64,
     pub mean_ms: f64,
     pub budget_misses: u64,

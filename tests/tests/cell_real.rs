@@ -81,6 +81,10 @@ impl Cell {
             &format!("{:?}", root.join("models/shipped/hpsg-binary-blocks10.onnx")),
         );
         t = replace(t, "service = \"hpsg/camera/0/rgbd\"", &format!("service = {service:?}"));
+        // The cell PC's [realtime] settings stay out of this test: here the controller
+        // shares 2 cores with its fake devices, and SCHED_FIFO would starve them. Applying
+        // them is tested in controller/src/realtime.rs and measured by `hpsg bench perception --realtime`.
+        t = replace(t, "[realtime]\nperception_priority = 80\nmotion_priority = 70\nlock_memory = true", "[realtime]");
         t = replace(t, "host = \"192.168.56.101\"", "host = \"127.0.0.1\"");
         t = replace(t, "rtde_port = 30004", &format!("rtde_port = {}", ur.rtde_addr().port()));
         t = replace(t, "script_port = 30002", &format!("script_port = {}", ur.script_addr().port()));

@@ -14,7 +14,7 @@
 use crate::cli::sim::{Twin, default_cell};
 use crate::config::CellConfig;
 use crate::perception::{Perception, PerceptionRequest};
-use crate::telemetry::{StageHistograms, StageSummary};
+use crate::telemetry::{Stage, StageHistograms, StageSummary};
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use hpsg_calib::config::Calibration;
@@ -59,6 +59,18 @@ pub struct PerceptionArgs {
     /// Write the results here (JSON).
     #[arg(long, default_value = "runs/bench-perception.json")]
     pub out: PathBuf,
+    /// Apply the cell file's [realtime] section (memory locking; the perception thread's
+    /// SCHED_FIFO priority and CPUs) to this benchmark; without one, SCHED_FIFO 80, memory
+    /// locked, 256 KiB stack pre-faulted.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Competing load: this many threads spinning at normal priority for the whole run.
+    #[arg(long, default_value_t = 0)]
+    pub load: usize,
+    /// The twin camera's frame rate (default: the cell's device.camera_fps); the report
+    /// counts frames dropped and cycles slower than the frame period.
+    #[arg(long)]
+    pub camera_hz: Option<f64>,
 }
 
 /// What `hpsg bench perception` writes.
@@ -78,6 +90,17 @@ pub struct PerceptionBench {
     pub loadavg_before: Option<f64>,
     pub loadavg_after: Option<f64>,
     pub cpus: usize,
+    /// Camera frame rate and period of the run (twin: the rate asked for).
+    pub camera_hz: Option<f64>,
+    pub frame_period_ms: Option<f64>,
+    /// Cycles whose frame_to_grasp exceeded the frame period.
+    pub cycles_over_period: Option<u64>,
+    /// frame_to_grasp p99.9 - p50 (ms).
+    pub jitter_ms: f64,
+    /// The [realtime] settings applied or refused (empty without --realtime).
+    pub realtime: Vec<crate::realtime::RtOutcome>,
+    /// Competing spinning threads.
+    pub load_threads: usize,
     pub stages: Vec<StageSummary>,
 }
 
@@ -110,7 +133,9 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
     if !a.live {
         let sim = crate::run::require_sim(&cell)?;
         camera.service = format!("hpsg/bench/{}/rgbd", std::process::id());
-        let t = Twin::spawn(&sim.scenario, &camera.service, sim.camera_fps, &[])?;
+        let fps = a.camera_hz.unwrap_or(sim.camera_fps);
+        anyhow::ensure!(fps > 0.0 && fps <= 120.0, "--camera-hz must be in (0, 120], got {fps}");
+        let t = Twin::spawn(&sim.scenario, &camera.service, fps, &[])?;
         let devices = RemoteDevices::connect(&t.addr, LinkOptions::default())
             .with_context(|| format!("connecting to the twin at {}", t.addr))?;
         let devices = devices.split();
@@ -118,8 +143,38 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
         tracing::info!(%objects, seed = a.seed, "twin scene ready");
         twin = Some((t, devices));
     }
+    let camera_hz = match (&twin, a.camera_hz) {
+        (_, Some(hz)) => Some(hz),
+        (Some(_), None) => crate::run::require_sim(&cell).ok().map(|s| s.camera_fps),
+        (None, None) => None,
+    };
+    let mut realtime = Vec::new();
+    if a.realtime {
+        let rt = if file.realtime.is_empty() {
+            tracing::info!("--realtime: the cell file has no [realtime] settings; using the bench default");
+            crate::realtime::RealtimeConfig::bench_default()
+        } else {
+            file.realtime.clone()
+        };
+        realtime.extend(rt.apply_process()?);
+        realtime.extend(rt.apply_thread(crate::realtime::RtThread::Perception)?);
+    }
+    let stop_load = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let load: Vec<_> = (0..a.load)
+        .map(|_| {
+            let stop = std::sync::Arc::clone(&stop_load);
+            std::thread::spawn(move || {
+                let mut x = 0u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                }
+            })
+        })
+        .collect();
     let mut p = Perception::for_cell(&camera, file.budgets_ms, file.policy.seed, calibration, file.motion, pipeline)?;
     let home = file.motion.home;
+    let period_ms = camera_hz.map(|hz| 1e3 / hz);
+    let mut over_period = 0u64;
     let mut not_before_ns = 0;
     let bar = indicatif::ProgressBar::new(u64::from(a.warmup + a.cycles));
     if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
@@ -137,10 +192,19 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
         let req = PerceptionRequest { not_before_ns, joints: home, epsilon: 0.0 };
         let plan = p.perceive(&req).with_context(|| format!("perception cycle {i}"))?;
         not_before_ns = plan.capture_ns + 1;
+        if i >= a.warmup && period_ms.is_some_and(|t| plan.stage_ms[Stage::FrameToGrasp.index()] > t) {
+            over_period += 1;
+        }
         bar.inc(1);
     }
     bar.finish_and_clear();
     let wall_s = started.elapsed().as_secs_f64();
+    stop_load.store(true, std::sync::atomic::Ordering::Relaxed);
+    for t in load {
+        let _ = t.join();
+    }
+    let stages = p.histograms.summary();
+    let jitter_ms = stages.iter().find(|s| s.stage == Stage::FrameToGrasp.name()).map_or(0.0, |s| s.p999_ms - s.p50_ms);
     let result = PerceptionBench {
         cycles: u64::from(a.cycles),
         stale_cycles: p.counters.stale_cycles,
@@ -153,7 +217,13 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
         loadavg_before: load_before,
         loadavg_after: loadavg(),
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
-        stages: p.histograms.summary(),
+        camera_hz,
+        frame_period_ms: period_ms,
+        cycles_over_period: period_ms.map(|_| over_period),
+        jitter_ms,
+        realtime,
+        load_threads: a.load,
+        stages,
     };
     drop(p);
     if let Some((t, devices)) = twin {
@@ -161,11 +231,21 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
         t.finish();
     }
     println!("{} cycles in {:.1} s ({} stale, thrown away)", result.cycles, wall_s, result.stale_cycles);
-    println!("{:<16} {:>8} {:>9} {:>9} {:>9} {:>7}", "stage", "count", "p50 ms", "p99 ms", "max ms", "misses");
+    println!(
+        "{:<16} {:>8} {:>9} {:>9} {:>9} {:>9} {:>7}",
+        "stage", "count", "p50 ms", "p99 ms", "p99.9 ms", "max ms", "misses"
+    );
     for s in &result.stages {
         println!(
-            "{:<16} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>7}",
-            s.stage, s.count, s.p50_ms, s.p99_ms, s.max_ms, s.budget_misses
+            "{:<16} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>7}",
+            s.stage, s.count, s.p50_ms, s.p99_ms, s.p999_ms, s.max_ms, s.budget_misses
+        );
+    }
+    println!("frame_to_grasp jitter (p99.9 - p50): {:.2} ms; {} competing thread(s)", result.jitter_ms, a.load);
+    if let (Some(hz), Some(t)) = (result.camera_hz, result.frame_period_ms) {
+        println!(
+            "camera {hz} Hz (period {t:.1} ms): {} frames dropped (never seen), {} of {} cycles slower than the period",
+            result.frames_never_seen, over_period, result.cycles
         );
     }
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {

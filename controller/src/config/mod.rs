@@ -35,6 +35,9 @@ pub struct CellFile {
     /// The grasp primitive: home (out of the camera's view), drop-off, heights, speeds.
     pub motion: GraspPrimitiveConfig,
     pub device: DeviceConfig,
+    /// SCHED_FIFO, CPU affinity, memory locking (crate::realtime); absent: none.
+    #[serde(default)]
+    pub realtime: crate::realtime::RealtimeConfig,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -232,6 +235,7 @@ impl CellConfig {
             ctx("episode.max_attempts and episode.stuck_after must be >= 1")
         );
         file.motion.validate().with_context(|| ctx("invalid [motion]"))?;
+        file.realtime.check().map_err(|e| anyhow::anyhow!("{}", ctx(&e)))?;
         match &file.device {
             DeviceConfig::Sim(sim) => {
                 ensure!(

@@ -272,6 +272,7 @@ fn stages() -> Vec<StageSummary> {
             count: if name == "wait" { 0 } else { 100 },
             p50_ms: 0.01 * (i + 1) as f64 * 10f64.powi(i as i32 % 4),
             p99_ms: 0.02 * (i + 1) as f64 * 10f64.powi(i as i32 % 4),
+            p999_ms: 0.03 * (i + 1) as f64 * 10f64.powi(i as i32 % 4),
             max_ms: if name == "pose" { f64::NAN } else { 0.05 * (i + 1) as f64 * 10f64.powi(i as i32 % 4) },
             mean_ms: 0.012,
             budget_misses: u64::from(name == "infer"),
