@@ -80,6 +80,31 @@ impl<'a> EpisodeSet<'a> {
     }
 }
 
+/// The part of a controller run's `report.json` an evaluation reads (the controller's
+/// report has more; unknown fields are ignored here, a missing or mistyped one is an error
+/// naming the file). Rates are absent when nothing judged the attempts.
+#[derive(Debug, serde::Deserialize)]
+struct ReportFile {
+    summary: ReportSummary,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct ReportSummary {
+    episodes: u64,
+    attempts: u64,
+    grasp_success_rate: Option<f64>,
+    completion_rate: Option<f64>,
+    collision_rate: Option<f64>,
+    grasp_success_rate_episode_mean: Option<f64>,
+    collision_rate_episode_mean: Option<f64>,
+    cleared_rate: Option<f64>,
+    device_truth_disagreements: Option<u64>,
+    gripper_close_timeouts: Option<u64>,
+    fallback_attempts: Option<u64>,
+    #[serde(default)]
+    faults: std::collections::BTreeMap<String, u64>,
+}
+
 /// The `hpsg` binary next to this one (both are built into the same `target/` folder).
 pub fn default_hpsg_binary() -> Option<PathBuf> {
     let exe = std::env::current_exe().ok()?;
@@ -122,11 +147,11 @@ pub fn eval_with_controller(
     }
     let report_path = report_dir.join("report.json");
     let text = std::fs::read_to_string(&report_path).map_err(|e| TrainError::io(&report_path, e))?;
-    let report: serde_json::Value = serde_json::from_str(&text)
+    let report: ReportFile = serde_json::from_str(&text)
         .map_err(|e| TrainError::Parse { path: report_path.clone(), reason: e.to_string() })?;
-    let s = &report["summary"];
-    let rate = |k: &str| {
-        s[k].as_f64().ok_or_else(|| TrainError::Parse {
+    let s = report.summary;
+    let rate = |k: &str, v: Option<f64>| {
+        v.ok_or_else(|| TrainError::Parse {
             path: report_path.clone(),
             reason: format!("summary.{k} missing (was the run judged by ground truth?)"),
         })
@@ -136,18 +161,18 @@ pub fn eval_with_controller(
         scenario: scenario.to_owned(),
         max_attempts,
         first_seed,
-        episodes: s["episodes"].as_u64().unwrap_or(0),
-        attempts: s["attempts"].as_u64().unwrap_or(0),
-        grasp_success_rate: rate("grasp_success_rate")?,
-        completion_rate: rate("completion_rate")?,
-        collision_rate: rate("collision_rate")?,
-        grasp_success_rate_episode_mean: s["grasp_success_rate_episode_mean"].as_f64(),
-        collision_rate_episode_mean: s["collision_rate_episode_mean"].as_f64(),
-        cleared_rate: s["cleared_rate"].as_f64(),
-        device_truth_disagreements: s["device_truth_disagreements"].as_u64(),
-        gripper_close_timeouts: s["gripper_close_timeouts"].as_u64(),
-        fallback_attempts: s["fallback_attempts"].as_u64(),
-        faults: serde_json::from_value(s["faults"].clone()).unwrap_or_default(),
+        episodes: s.episodes,
+        attempts: s.attempts,
+        grasp_success_rate: rate("grasp_success_rate", s.grasp_success_rate)?,
+        completion_rate: rate("completion_rate", s.completion_rate)?,
+        collision_rate: rate("collision_rate", s.collision_rate)?,
+        grasp_success_rate_episode_mean: s.grasp_success_rate_episode_mean,
+        collision_rate_episode_mean: s.collision_rate_episode_mean,
+        cleared_rate: s.cleared_rate,
+        device_truth_disagreements: s.device_truth_disagreements,
+        gripper_close_timeouts: s.gripper_close_timeouts,
+        fallback_attempts: s.fallback_attempts,
+        faults: s.faults,
         wall_s: started.elapsed().as_secs_f64(),
         command: shown,
         report: report_path,
