@@ -187,7 +187,8 @@ impl Calibration {
     /// Reads and validates a calibration file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, CalibError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|error| CalibError::Io { path: path.into(), error })?;
+        let text = hpsg_hal::text_file::read_bounded(path, hpsg_hal::text_file::MAX_CONFIG_BYTES)
+            .map_err(|error| CalibError::Io { path: path.into(), error })?;
         Self::parse(&text, path)
     }
 

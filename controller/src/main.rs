@@ -11,6 +11,8 @@
 
 #[cfg(test)]
 mod alloc_count;
+#[cfg(test)]
+mod bad_input_tests;
 mod cell;
 mod cli;
 mod config;

@@ -30,6 +30,7 @@ pub mod gripper;
 pub mod kinematics;
 pub mod link;
 pub mod robotiq;
+pub mod text_file;
 pub mod transport;
 pub mod ur;
 

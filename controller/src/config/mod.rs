@@ -204,7 +204,8 @@ pub struct CellConfig {
 
 impl CellConfig {
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading cell file {}", path.display()))?;
+        let text = hpsg_hal::text_file::read_bounded(path, hpsg_hal::text_file::MAX_CONFIG_BYTES)
+            .with_context(|| format!("reading cell file {}", path.display()))?;
         Self::parse(&text, path)
     }
 
