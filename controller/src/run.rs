@@ -10,7 +10,7 @@
 //! [`UrArm`] and [`Robotiq2f85`] — and one generic loop drives them. Only the twin reports
 //! ground truth (the paper's metrics); a real cell's report says it has none.
 
-use crate::cell::{AttemptRecord, AttemptTruth, EpisodeRecord, PosePlanner, Supervisor, TruthSource};
+use crate::cell::{AttemptRecord, AttemptTruth, CellFault, EpisodeRecord, PosePlanner, Supervisor, TruthSource};
 use crate::config::CellConfig;
 use crate::config::real::RealDeviceConfig;
 use crate::motion::{MotionDone, MotionJob, motion_thread};
@@ -52,6 +52,21 @@ pub struct RunOptions {
     pub progress: bool,
     /// Grasps from the twin's scripted ground-truth policy instead of the model.
     pub oracle: bool,
+    /// What a fault that leaves the cell stopped ends.
+    pub stop_scope: StopScope,
+}
+
+/// What a fault that leaves the cell stopped (a second protective stop in one episode)
+/// ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum StopScope {
+    /// The whole run: the cell stays stopped for a person to look (a real cell, always).
+    #[default]
+    Run,
+    /// Only the episode, in the twin: the stop is cleared, the arm retreats home and the
+    /// next episode's scene reset starts afresh; the episode's record keeps the fault. For
+    /// long evaluations, where one cluttered scene should not end hundreds of episodes.
+    Episode,
 }
 
 /// The arm and gripper a run drives.
@@ -339,12 +354,27 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
                     ep.episode, ep.seed, ep.end, ep.attempts, ep.successes, ep.collisions
                 );
                 let interrupted = ep.end == crate::cell::EpisodeEnd::Interrupted;
+                let stop_fault = ep.stop_fault;
                 episodes.push(ep);
                 attempts.append(&mut atts);
                 if interrupted {
                     break;
                 }
                 if stop {
+                    if opts.stop_scope == StopScope::Episode && stop_fault == Some(CellFault::ProtectiveStop) {
+                        tracing::warn!(
+                            "protective stop ended episode {k} (--stop-scope episode): clearing it, retreating home, next scene"
+                        );
+                        if let Err((fault, msg)) = sup.home(true) {
+                            tracing::error!(
+                                ?fault,
+                                "recovery after the episode's protective stop failed: {msg}; stopping"
+                            );
+                            stopped = true;
+                            break;
+                        }
+                        continue;
+                    }
                     stopped = true;
                     break;
                 }

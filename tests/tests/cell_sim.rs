@@ -265,6 +265,25 @@ fn a_second_protective_stop_in_an_episode_stops_the_cell() {
 }
 
 #[test]
+fn with_stop_scope_episode_a_second_stop_ends_only_its_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = ["--policy", "oracle", "--max-attempts", "3", "--seed", "1", "--episodes", "2", "--no-pictures"];
+    let faults = ["--inject", "protective-stop@1", "--inject", "protective-stop@2", "--stop-scope", "episode"];
+    let out = sim(&[&args[..], &faults[..]].concat(), dir.path());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the run goes on to its second episode:\n{stderr}");
+    assert!(stderr.contains("protective stop ended episode 0"), "{stderr}");
+    let r = read_report(dir.path());
+    let (e0, e1) = (&r["episodes"][0], &r["episodes"][1]);
+    assert_eq!((e0["end"].as_str(), e0["stop_fault"].as_str()), (Some("stopped"), Some("protective_stop")), "{e0}");
+    assert!(e1["stop_fault"].is_null(), "{e1}");
+    // The second episode grasps again after the recovery.
+    let attempts = r["attempts"].as_array().unwrap();
+    assert!(attempts[2..].iter().any(|a| a["truth"]["success"] == true), "no success after recovery: {r}");
+    assert_eq!(r["safety"]["envelope_refusals"], 0);
+}
+
+#[test]
 fn the_perception_benchmark_times_every_stage_of_every_cycle() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("bench.json");

@@ -5,7 +5,7 @@
 
 use crate::config::CellConfig;
 use crate::config::DeviceConfig;
-use crate::run::{DeviceChoice, RunOptions, require_sim, run_cell};
+use crate::run::{DeviceChoice, RunOptions, StopScope, require_sim, run_cell};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use std::io::{BufRead, BufReader};
@@ -59,6 +59,10 @@ pub struct SimArgs {
     /// Override the episode's attempt limit (the paper's 30).
     #[arg(long)]
     pub max_attempts: Option<u32>,
+    /// What a second protective stop in one episode ends: the run (as on a real cell) or,
+    /// for long evaluations in the twin, only the episode.
+    #[arg(long, value_enum, default_value_t = StopScope::Run)]
+    pub stop_scope: StopScope,
     /// Twin fault injection (tests): the camera stops after this many frames.
     #[arg(long, hide = true)]
     pub camera_frames: Option<u64>,
@@ -285,6 +289,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
         pictures: !args.no_pictures,
         progress: args.episodes > 1 && std::io::IsTerminal::is_terminal(&std::io::stderr()),
         oracle: args.policy == "oracle",
+        stop_scope: args.stop_scope,
     };
     let title = if opts.oracle { "HPSG simulated cell — scripted oracle policy" } else { "HPSG simulated cell" };
     let result = finish(&opts, title, &scenario);
@@ -314,6 +319,8 @@ pub fn run_real(args: RunArgs) -> anyhow::Result<ExitCode> {
         pictures: true,
         progress: args.episodes > 1 && std::io::IsTerminal::is_terminal(&std::io::stderr()),
         oracle: false,
+        // A real cell that stops stays stopped.
+        stop_scope: StopScope::Run,
     };
     finish(&opts, "HPSG cell run", "")
 }

@@ -134,6 +134,9 @@ pub fn eval_with_controller(
     if let Some(n) = max_attempts {
         cmd.args(["--max-attempts", &n.to_string()]);
     }
+    // A cluttered scene that stops the arm twice ends its episode (recorded as a fault),
+    // not the evaluation of hundreds.
+    cmd.args(["--stop-scope", "episode"]);
     cmd.arg("--out").arg(&report_dir);
     let shown = format!("{cmd:?}").replace('"', "");
     tracing::info!(command = %shown, "evaluating through the controller");
