@@ -56,7 +56,8 @@
 //!    `epsilon`, in the main graph, in sub-graphs and in functions).
 //! 7. Runtime (at load only, not in `inspect`): `runtime-load` (ONNX Runtime builds a
 //!    session), `runtime-output-shape` (the warm-up run's output is exactly
-//!    `hpsg.output.shape`).
+//!    `hpsg.output.shape`), `runtime-finite-outputs` (and every value of it, on the empty
+//!    scene, is finite).
 //!
 //! The geometry conventions (what rotation `i` means, how the image is rotated) are in
 //! [`crate::rotation`]; the normalisation formula is in [`crate::preprocess`].

@@ -63,6 +63,8 @@ pub enum Rule {
     RuntimeLoad,
     /// Running the model on the contract's input gives the contract's output shape.
     RuntimeOutputShape,
+    /// Running the model on the empty scene gives finite outputs (no NaN or infinite Q).
+    RuntimeFiniteOutputs,
 }
 
 impl Rule {
@@ -89,6 +91,7 @@ impl Rule {
             Rule::EmbeddedWeights => "embedded-weights",
             Rule::RuntimeLoad => "runtime-load",
             Rule::RuntimeOutputShape => "runtime-output-shape",
+            Rule::RuntimeFiniteOutputs => "runtime-finite-outputs",
         }
     }
 }

@@ -5,7 +5,7 @@
 //! decodable file that breaks the contract gives a report with `accepted: false` and the
 //! first violation, so the operator sees *why* next to everything else the file says;
 //! the CLI should exit non-zero in that case. Only the static rules are checked: the
-//! runtime rules (`runtime-load`, `runtime-output-shape`) need ONNX Runtime and are
+//! runtime rules (`runtime-load`, `runtime-output-shape`, `runtime-finite-outputs`) need ONNX Runtime and are
 //! checked by [`crate::pipeline::Pipeline::load`].
 
 use std::path::Path;

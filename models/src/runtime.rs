@@ -200,7 +200,8 @@ impl OrtRunner {
 
 impl OrtRunner {
     /// One run without the preallocated output, to compare the shape ONNX Runtime computes
-    /// with the contract's (rule `runtime-output-shape`); with the preallocated output a
+    /// with the contract's (rule `runtime-output-shape`) and to check its values are finite
+    /// (rule `runtime-finite-outputs`); with the preallocated output a
     /// mismatch would only surface as an opaque run error. Load time only: it allocates.
     pub(crate) fn probe_output_shape(&mut self, contract: &ModelContract) -> Result<(), ModelError> {
         let refused = |detail: String, rule| ModelError::Refused {
@@ -217,8 +218,8 @@ impl OrtRunner {
             }
         };
         let expected: Vec<i64> = contract.output_shape().iter().map(|&d| d as i64).collect();
-        let found: Vec<i64> = match outputs[0].try_extract_tensor::<f32>() {
-            Ok((shape, _)) => shape.to_vec(),
+        let (found, values): (Vec<i64>, &[f32]) = match outputs[0].try_extract_tensor::<f32>() {
+            Ok((shape, values)) => (shape.to_vec(), values),
             Err(e) => return Err(refused(format!("the output is not a float32 tensor: {e}"), Rule::ElementType)),
         };
         if found != expected {
@@ -228,6 +229,19 @@ impl OrtRunner {
                      ([rotations, 1, P/stride, P/stride]; is `hpsg.output_stride` right?)"
                 ),
                 Rule::RuntimeOutputShape,
+            ));
+        }
+        // The input is the empty scene (every pixel "nothing"): a sound model answers with
+        // numbers there. NaN or infinite Q values would never be selected, so the cell would
+        // not move on them, but a model that makes them is broken and is refused here.
+        if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            let bad = values.iter().filter(|v| !v.is_finite()).count();
+            return Err(refused(
+                format!(
+                    "on the empty scene output element {i} is {v} ({bad} of {} values are not finite)",
+                    values.len()
+                ),
+                Rule::RuntimeFiniteOutputs,
             ));
         }
         Ok(())

@@ -274,6 +274,32 @@ fn graph_that_breaks_at_run_time() {
 }
 
 #[test]
+fn finite_weights_but_nan_outputs_are_caught_at_warm_up() {
+    // Log(-Exp(x)): every weight finite, every output NaN.
+    let mut m = reference();
+    let g = graph(&mut m);
+    let out = g.output[0].name().to_owned();
+    for node in &mut g.node {
+        for o in &mut node.output {
+            if *o == out {
+                *o = "q_before".into();
+            }
+        }
+    }
+    let node = |op: &str, input: &str, output: &str| NodeProto {
+        op_type: Some(op.into()),
+        input: vec![input.into()],
+        output: vec![output.into()],
+        name: Some(format!("nan_{op}")),
+        ..Default::default()
+    };
+    g.node.push(node("Exp", "q_before", "q_exp"));
+    g.node.push(node("Neg", "q_exp", "q_neg"));
+    g.node.push(node("Log", "q_neg", &out));
+    assert_refused(&refuse(&m), Rule::RuntimeFiniteOutputs, &["empty scene", "NaN", "not finite"]);
+}
+
+#[test]
 fn output_stride_lie_is_caught_at_warm_up() {
     // The metadata claims stride 4 (output 80 x 80) but the graph has stride 8; the
     // output's spatial dims are left symbolic so only running the model can tell.
