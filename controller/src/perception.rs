@@ -260,7 +260,6 @@ impl Perception {
         req: &PerceptionRequest,
         mut marks: CycleMarks,
     ) -> Result<Option<PlannedGrasp>, PerceptionFault> {
-        let mut mark = |hist: &mut StageHistograms, stage: Stage, d: Duration| marks.mark(hist, stage, d);
         let t = Instant::now();
         let view = match self.validator.validate(&frame, monotonic_now_ns()) {
             Ok(v) => v,
@@ -275,7 +274,7 @@ impl Perception {
             self.counters.frames_too_early += 1;
             return Ok(None);
         }
-        mark(&mut self.histograms, Stage::Validate, t.elapsed());
+        marks.mark(&mut self.histograms, Stage::Validate, t.elapsed());
 
         let t = Instant::now();
         if let Err(e) = self.projector.project(&view, &mut self.heightmap) {
@@ -284,15 +283,15 @@ impl Perception {
             return Ok(None);
         }
         drop(frame); // release the shared-memory sample as soon as it has been read
-        mark(&mut self.histograms, Stage::Heightmap, t.elapsed());
+        marks.mark(&mut self.histograms, Stage::Heightmap, t.elapsed());
 
         // The greedy argmax comes out of the post-processing pass itself; the Q maps are
         // built only when the coin says explore or the argmax cannot be planned.
         let (times, greedy) =
             self.pipeline.infer_best_timed(&self.heightmap).map_err(|e| PerceptionFault::Model(e.to_string()))?;
-        mark(&mut self.histograms, Stage::Preprocess, times.pre);
-        mark(&mut self.histograms, Stage::Infer, times.ort);
-        mark(&mut self.histograms, Stage::Postprocess, times.post);
+        marks.mark(&mut self.histograms, Stage::Preprocess, times.pre);
+        marks.mark(&mut self.histograms, Stage::Infer, times.ort);
+        marks.mark(&mut self.histograms, Stage::Postprocess, times.post);
 
         let t = Instant::now();
         let greedy = greedy.ok_or(PerceptionFault::NoAction)?;
@@ -302,7 +301,7 @@ impl Perception {
         } else {
             Selection::greedy(greedy)
         };
-        mark(&mut self.histograms, Stage::Select, t.elapsed());
+        marks.mark(&mut self.histograms, Stage::Select, t.elapsed());
 
         let t = Instant::now();
         // The selected action first; only if it cannot be executed, the next best distinct
@@ -336,7 +335,7 @@ impl Perception {
                 }
             }
         }
-        mark(&mut self.histograms, Stage::Pose, t.elapsed());
+        marks.mark(&mut self.histograms, Stage::Pose, t.elapsed());
         self.counters.cycles += 1;
         let Some((action, plan, refused_candidates)) = planned else {
             // The selected action was tried, so there is an error; the fallback keeps the

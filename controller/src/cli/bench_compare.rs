@@ -19,7 +19,7 @@
 //! machine (nothing else on the cores) for numbers worth committing.
 
 use crate::cli::bench_chart::write_chart;
-use crate::cli::sim::{Twin, default_cell};
+use crate::cli::sim::{Twin, default_cell, repo_path};
 use crate::config::CellConfig;
 use crate::perception::{Perception, PerceptionRequest};
 use crate::telemetry::Stage;
@@ -149,14 +149,6 @@ fn loadavg() -> Option<f64> {
     std::fs::read_to_string("/proc/loadavg").ok()?.split_whitespace().next()?.parse().ok()
 }
 
-fn repo_path(rel: &str) -> PathBuf {
-    let local = PathBuf::from(rel);
-    if local.exists() {
-        return local;
-    }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
-}
-
 pub fn compare(a: CompareArgs) -> anyhow::Result<ExitCode> {
     ensure!(a.cycles >= 1, "--cycles must be at least 1");
     ensure!(a.scenes >= 1, "--scenes must be at least 1");
@@ -238,8 +230,9 @@ fn record_frames(cell: &CellConfig, seed: u64, scenes: u64, dir: &Path) -> anyho
     Ok(())
 }
 
-/// Per-stage samples (ms) of the Rust loop, and its argmax on each frame's first cycle.
-type StageSamples = BTreeMap<&'static str, Vec<f64>>;
+/// The Rust loop's stage times (ms) per timed cycle, in [`Stage::ALL`] order (the
+/// cycle's own `PlannedGrasp::stage_ms`).
+type CycleTimes = Vec<[f64; 9]>;
 
 fn rust_side(
     cell: &CellConfig,
@@ -247,7 +240,7 @@ fn rust_side(
     manifest: &FrameManifest,
     cycles: u32,
     warmup: u32,
-) -> anyhow::Result<(StageSamples, Vec<GraspAction>)> {
+) -> anyhow::Result<(CycleTimes, Vec<GraspAction>)> {
     let file = &cell.file;
     let calibration = Calibration::from_file(&cell.calibration_path)
         .with_context(|| format!("loading calibration {}", cell.calibration_path.display()))?;
@@ -265,17 +258,7 @@ fn rust_side(
     camera.service = format!("hpsg/bench-compare/{}/unused", std::process::id());
     let mut p = Perception::for_cell(&camera, file.budgets_ms, file.policy.seed, calibration, file.motion, pipeline)?;
     let req = PerceptionRequest { not_before_ns: 0, joints: file.motion.home, epsilon: 0.0 };
-    let stages = [
-        Stage::Validate,
-        Stage::Heightmap,
-        Stage::Preprocess,
-        Stage::Infer,
-        Stage::Postprocess,
-        Stage::Select,
-        Stage::Pose,
-        Stage::FrameToGrasp,
-    ];
-    let mut samples: StageSamples = stages.iter().map(|s| (s.name(), Vec::with_capacity(cycles as usize))).collect();
+    let mut times = Vec::with_capacity(cycles as usize);
     let mut argmax = vec![None; frames.len()];
     let bar = indicatif::ProgressBar::new(u64::from(warmup + cycles));
     for i in 0..warmup + cycles {
@@ -290,17 +273,13 @@ fn rust_side(
                 format!("Rust cycle {i}: frame {} gave no grasp (rejected or over budget)", manifest.frames[k])
             })?;
         if i >= warmup {
-            for s in stages {
-                if let Some(v) = samples.get_mut(s.name()) {
-                    v.push(plan.stage_ms[s.index()]);
-                }
-            }
+            times.push(plan.stage_ms);
             argmax[k].get_or_insert(plan.selection.greedy.action);
         }
         bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok((samples, argmax.into_iter().flatten().collect()))
+    Ok((times, argmax.into_iter().flatten().collect()))
 }
 
 fn python_side(a: &CompareArgs, cell: &CellConfig, frames_dir: &Path, threads: usize) -> anyhow::Result<PythonRun> {
@@ -335,25 +314,23 @@ fn build_report(
     a: &CompareArgs,
     threads: usize,
     loadavg_before: Option<f64>,
-    rust: &StageSamples,
+    rust: &CycleTimes,
     rust_argmax: &[GraspAction],
     python: PythonRun,
 ) -> anyhow::Result<CompareReport> {
     // Rows: (name, Rust stages summed per cycle, Python stage).
-    let layout: [(&'static str, &[&str], Option<&str>); 7] = [
-        ("validate", &["validate"], None),
-        ("heightmap", &["heightmap"], Some("heightmap")),
-        ("preprocess", &["preprocess"], Some("preprocess")),
-        ("infer", &["infer"], Some("infer")),
-        ("postprocess + argmax", &["postprocess", "select"], Some("postprocess")),
-        ("pose", &["pose"], Some("pose")),
-        ("frame_to_grasp", &["frame_to_grasp"], Some("frame_to_grasp")),
+    let layout: [(&'static str, &[Stage], Option<&str>); 7] = [
+        ("validate", &[Stage::Validate], None),
+        ("heightmap", &[Stage::Heightmap], Some("heightmap")),
+        ("preprocess", &[Stage::Preprocess], Some("preprocess")),
+        ("infer", &[Stage::Infer], Some("infer")),
+        ("postprocess + argmax", &[Stage::Postprocess, Stage::Select], Some("postprocess")),
+        ("pose", &[Stage::Pose], Some("pose")),
+        ("frame_to_grasp", &[Stage::FrameToGrasp], Some("frame_to_grasp")),
     ];
     let mut rows = Vec::new();
     for (stage, rust_parts, py) in layout {
-        let n = rust_parts.iter().filter_map(|s| rust.get(s)).map(Vec::len).min().unwrap_or(0);
-        let summed: Vec<f64> =
-            (0..n).map(|i| rust_parts.iter().filter_map(|s| rust.get(s)).map(|v| v[i]).sum()).collect();
+        let summed: Vec<f64> = rust.iter().map(|ms| rust_parts.iter().map(|s| ms[s.index()]).sum()).collect();
         let r = Percentiles::of_ms(&summed);
         let p = py.and_then(|k| python.stages_ms.get(k)).and_then(|v| Percentiles::of_ms(v));
         let ratio = |f: fn(&Percentiles) -> f64| match (r, p) {

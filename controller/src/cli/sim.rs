@@ -15,11 +15,17 @@ use std::process::{Command, ExitCode, Stdio};
 /// The example cell shipped with the repository (found from the source tree when the
 /// binary runs from `target/`).
 pub fn default_cell() -> PathBuf {
-    let local = PathBuf::from("cells/sim.toml");
+    repo_path("cells/sim.toml")
+}
+
+/// A file of this repository: relative to the working directory when run from the
+/// repository root, otherwise next to the sources this binary was built from.
+pub fn repo_path(rel: &str) -> PathBuf {
+    let local = PathBuf::from(rel);
     if local.is_file() {
         return local;
     }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../cells/sim.toml")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
 }
 
 #[derive(Debug, Args)]
