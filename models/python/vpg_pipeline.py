@@ -38,6 +38,9 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
+# The contract's metadata, read as the parity reference reads it (same folder).
+from reference_pipeline import contract_from_metadata
+
 STAGES = ["heightmap", "preprocess", "infer", "postprocess", "pose"]
 
 
@@ -75,15 +78,13 @@ class VpgPipeline:
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         self.session = ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
         meta = self.session.get_modelmeta().custom_metadata_map
-        self.rotations = int(meta["hpsg.rotations"])
-        self.size = int(meta["hpsg.heightmap_size"])
-        self.padded = int(meta["hpsg.padded_size"])
-        self.stride = int(meta["hpsg.output_stride"])
-        self.input_name = meta["hpsg.input.name"]
-        floats = lambda k: np.array([float(v) for v in meta[k].split(",")], dtype=np.float32)  # noqa: E731
-        self.color_mean, self.color_std = floats("hpsg.norm.color_mean"), floats("hpsg.norm.color_std")
-        self.height_mean = float(meta["hpsg.norm.height_mean"])
-        self.height_std = float(meta["hpsg.norm.height_std"])
+        contract = contract_from_metadata(meta)
+        self.rotations, self.size = contract["rotations"], contract["heightmap_size"]
+        self.padded, self.stride = contract["padded_size"], contract["output_stride"]
+        self.input_name = contract["input_name"]
+        self.color_mean = contract["color_mean"].astype(np.float32)
+        self.color_std = contract["color_std"].astype(np.float32)
+        self.height_mean, self.height_std = contract["height_mean"], contract["height_std"]
         self.pad = (self.padded - self.size) // 2
         c = self.padded / 2.0
         self.forward, self.backward = [], []
