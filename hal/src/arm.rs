@@ -109,14 +109,34 @@ impl Default for MotionLimits {
     }
 }
 
-/// Options of one motion.
+/// Options of one motion. Decoding (the device link) goes through [`MoveOptions::validate`],
+/// limits included: a decoded value is a valid one. (A cell file's `[motion]` profiles are
+/// plain [`MotionLimits`], checked by the cell against its arm's limits, with the key named.)
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "MoveOptionsFields")]
 pub struct MoveOptions {
     pub limits: MotionLimits,
     /// Contact guard: stop (decelerate and hold, not a protective stop) as soon as the
     /// external force on the tool exceeds this many newtons. `None`: no guard. The real
     /// driver runs this on the controller (URScript force threshold), never in the PC loop.
     pub stop_on_contact_n: Option<f64>,
+}
+
+/// [`MoveOptions`] as written, before it is checked.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MoveOptionsFields {
+    limits: MotionLimits,
+    stop_on_contact_n: Option<f64>,
+}
+
+impl TryFrom<MoveOptionsFields> for MoveOptions {
+    type Error = ArmError;
+    fn try_from(f: MoveOptionsFields) -> Result<Self, ArmError> {
+        let options = MoveOptions { limits: f.limits, stop_on_contact_n: f.stop_on_contact_n };
+        options.validate()?;
+        Ok(options)
+    }
 }
 
 impl MoveOptions {

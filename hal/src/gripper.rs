@@ -160,12 +160,31 @@ impl fmt::Display for GripperFault {
 ///
 /// `position`: 0 = fully open, 1 = fully closed. `speed` and `force`: 0 = the gripper's
 /// minimum (2F-85: 20 mm/s, 20 N), 1 = its maximum (150 mm/s, 235 N).
+///
+/// Decoding (the device link) goes through [`GripperCommand::validate`]: a decoded command
+/// is a valid one.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "GripperCommandFields")]
 pub struct GripperCommand {
     pub position: f64,
     pub speed: f64,
     pub force: f64,
+}
+
+/// [`GripperCommand`] as written, before it is checked.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GripperCommandFields {
+    position: f64,
+    speed: f64,
+    force: f64,
+}
+
+impl TryFrom<GripperCommandFields> for GripperCommand {
+    type Error = GripperError;
+    fn try_from(f: GripperCommandFields) -> Result<Self, GripperError> {
+        GripperCommand::new(f.position, f.speed, f.force)
+    }
 }
 
 impl GripperCommand {

@@ -8,8 +8,8 @@
 
 use super::LINK_PROTOCOL_VERSION;
 use super::wire::{
-    AttemptTruth, Channel, LinkError, Reply, Request, RequestFrame, Response, ResponseFrame, TwinReply, TwinRequest,
-    arm_error_of, gripper_error_of, pose_of,
+    AttemptTruth, Channel, LinkError, Reply, Request, TwinReply, TwinRequest, arm_error_of, decode_response_line,
+    encode_request_line, gripper_error_of, pose_of,
 };
 use crate::arm::{Arm, ArmError, ArmState, MoveOptions, MoveReport, ProtectiveStop};
 use crate::geometry::Pose;
@@ -130,8 +130,7 @@ impl Connection {
 
     fn exchange_inner(&mut self, id: u64, request: &Request, timeout: Duration) -> Result<Reply, LinkError> {
         let (reader, writer) = self.stream.as_mut().ok_or(LinkError::Closed)?;
-        let mut text = serde_json::to_string(&RequestFrame { id, request: request.clone() })
-            .map_err(|e| LinkError::Protocol(e.to_string()))?;
+        let mut text = encode_request_line(id, request).map_err(|e| LinkError::Protocol(e.to_string()))?;
         text.push('\n');
         writer.write_all(text.as_bytes())?;
         reader.get_ref().set_read_timeout(Some(timeout))?;
@@ -145,15 +144,12 @@ impl Connection {
         if n == 0 {
             return Err(LinkError::Closed);
         }
-        let frame: ResponseFrame = serde_json::from_str(&self.line)
+        let (answered, result) = decode_response_line(&self.line)
             .map_err(|e| LinkError::Protocol(format!("bad response {:?}: {e}", self.line.trim_end())))?;
-        if frame.id != id {
-            return Err(LinkError::Protocol(format!("answer to request {} while waiting for {id}", frame.id)));
+        if answered != id {
+            return Err(LinkError::Protocol(format!("answer to request {answered} while waiting for {id}")));
         }
-        match frame.result {
-            Response::Ok(reply) => Ok(reply),
-            Response::Err(e) => Err(LinkError::Refused(Box::new(e))),
-        }
+        result.map_err(|e| LinkError::Refused(Box::new(e)))
     }
 }
 

@@ -39,7 +39,10 @@ pub use client::{LinkOptions, RemoteArm, RemoteDevices, RemoteGripper, RemotePha
 pub use server::{
     Accepted, DeviceServer, StatusServer, accept_hello, bind, serve_connection, serve_status, spawn_acceptor,
 };
-pub use wire::{AttemptTruth, Channel, LinkError, Reply, Request, TwinReply, TwinRequest, WireError, WireErrorKind};
+pub use wire::{
+    AttemptTruth, Channel, LinkError, Reply, Request, TwinReply, TwinRequest, WireError, WireErrorKind,
+    decode_request_line, decode_response_line, encode_request_line, encode_response_line,
+};
 
 /// Version of the wire protocol; both ends must agree.
 pub const LINK_PROTOCOL_VERSION: u32 = 2;

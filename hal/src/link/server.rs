@@ -4,8 +4,8 @@
 
 use super::LINK_PROTOCOL_VERSION;
 use super::wire::{
-    Channel, LinkError, Reply, Request, RequestFrame, Response, ResponseFrame, TwinReply, TwinRequest, WireArmState,
-    WireError, WireErrorKind, WireMoveReport, arm_wire_error, gripper_wire_error,
+    Channel, LinkError, Reply, Request, TwinReply, TwinRequest, WireArmState, WireError, WireErrorKind, WireMoveReport,
+    arm_wire_error, decode_request_line, encode_response_line, gripper_wire_error,
 };
 use crate::arm::{Arm, ArmError, ArmState, ProtectiveStop};
 use crate::geometry::{Pose, pendant_array};
@@ -78,9 +78,8 @@ pub struct Accepted {
     pub channel: Channel,
 }
 
-fn write_frame(writer: &mut TcpStream, id: u64, result: Response) -> Result<(), LinkError> {
-    let mut text =
-        serde_json::to_string(&ResponseFrame { id, result }).map_err(|e| LinkError::Protocol(e.to_string()))?;
+fn write_frame(writer: &mut TcpStream, id: u64, result: Result<Reply, WireError>) -> Result<(), LinkError> {
+    let mut text = encode_response_line(id, result).map_err(|e| LinkError::Protocol(e.to_string()))?;
     text.push('\n');
     writer.write_all(text.as_bytes())?;
     Ok(())
@@ -96,12 +95,12 @@ pub fn accept_hello(stream: TcpStream, name: &str, timeout: Duration) -> Result<
     if reader.read_line(&mut line)? == 0 {
         return Err(LinkError::Closed);
     }
-    let frame: RequestFrame = serde_json::from_str(&line)
-        .map_err(|e| LinkError::Protocol(format!("bad hello {:?}: {e}", line.trim_end())))?;
-    match frame.request {
+    let (id, request) =
+        decode_request_line(&line).map_err(|e| LinkError::Protocol(format!("bad hello {:?}: {e}", line.trim_end())))?;
+    match request {
         Request::Hello { version, channel } if version == LINK_PROTOCOL_VERSION => {
             let reply = Reply::Hello { version: LINK_PROTOCOL_VERSION, device: name.to_string() };
-            write_frame(&mut writer, frame.id, Response::Ok(reply))?;
+            write_frame(&mut writer, id, Ok(reply))?;
             Ok(Accepted { reader, writer, channel })
         }
         Request::Hello { version, .. } => {
@@ -109,7 +108,7 @@ pub fn accept_hello(stream: TcpStream, name: &str, timeout: Duration) -> Result<
                 WireErrorKind::BadRequest,
                 format!("client speaks link protocol {version}, device {LINK_PROTOCOL_VERSION}"),
             );
-            write_frame(&mut writer, frame.id, Response::Err(e))?;
+            write_frame(&mut writer, id, Err(e))?;
             Err(LinkError::Version { got: version })
         }
         other => Err(LinkError::Protocol(format!("expected hello, got {other:?}"))),
@@ -192,12 +191,9 @@ fn serve_loop(
             }
             Err(e) => return Err(LinkError::Io(e)),
         }
-        let (id, response) = match serde_json::from_str::<RequestFrame>(&line) {
-            Ok(frame) => match handle(frame.request) {
-                Ok(reply) => (frame.id, Response::Ok(reply)),
-                Err(e) => (frame.id, Response::Err(*e)),
-            },
-            Err(e) => (0, Response::Err(*bad(format!("unparsable request {:?}: {e}", line.trim_end())))),
+        let (id, response) = match decode_request_line(&line) {
+            Ok((id, request)) => (id, handle(request).map_err(|e| *e)),
+            Err(e) => (0, Err(*bad(format!("unparsable request {:?}: {e}", line.trim_end())))),
         };
         line.clear();
         write_frame(&mut writer, id, response)?;

@@ -370,3 +370,27 @@ fn garbage_requests_get_a_bad_request_answer() {
     drop(s);
     handle.join().unwrap();
 }
+
+#[test]
+fn out_of_range_motion_and_gripper_values_are_refused_where_they_are_decoded() {
+    let ok = MotionLimits::FINE;
+    let line = |options: &str| {
+        format!("{{\"id\":3,\"request\":{{\"op\":\"move_linear\",\"target\":[0,0,0,0,0,0],\"options\":{options}}}}}")
+    };
+    let limits = serde_json::to_string(&ok).unwrap();
+    let good = line(&format!("{{\"limits\":{limits},\"stop_on_contact_n\":20.0}}"));
+    assert!(super::decode_request_line(&good).is_ok(), "{good}");
+    let too_fast = limits.replace("\"tcp_speed_m_s\":0.12", "\"tcp_speed_m_s\":3.0");
+    assert_ne!(too_fast, limits);
+    for (options, cause) in [
+        (format!("{{\"limits\":{too_fast},\"stop_on_contact_n\":null}}"), "tcp_speed_m_s"),
+        (format!("{{\"limits\":{limits},\"stop_on_contact_n\":-1.0}}"), "stop_on_contact_n"),
+    ] {
+        let e = super::decode_request_line(&line(&options)).unwrap_err().to_string();
+        assert!(e.contains(cause), "{e}");
+    }
+    let gripper =
+        "{\"id\":4,\"request\":{\"op\":\"gripper_move\",\"command\":{\"position\":1.5,\"speed\":1,\"force\":1}}}";
+    let e = super::decode_request_line(gripper).unwrap_err().to_string();
+    assert!(e.contains("position"), "{e}");
+}

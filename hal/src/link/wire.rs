@@ -219,6 +219,38 @@ pub(crate) enum Response {
     Err(WireError),
 }
 
+/// One request line as the device side reads it: its id and the typed request. The only
+/// place a request is parsed (the server's hello and its request loop both come here).
+pub fn decode_request_line(line: &str) -> Result<(u64, Request), serde_json::Error> {
+    serde_json::from_str::<RequestFrame>(line).map(|f| (f.id, f.request))
+}
+
+/// One request line as the client writes it (without the newline).
+pub fn encode_request_line(id: u64, request: &Request) -> Result<String, serde_json::Error> {
+    serde_json::to_string(&RequestFrame { id, request: request.clone() })
+}
+
+/// One response line as the client reads it: the id it echoes and the device's answer
+/// (a reply, or the error it reported). The only place a response is parsed.
+pub fn decode_response_line(line: &str) -> Result<(u64, Result<Reply, WireError>), serde_json::Error> {
+    serde_json::from_str::<ResponseFrame>(line).map(|f| {
+        let result = match f.result {
+            Response::Ok(reply) => Ok(reply),
+            Response::Err(e) => Err(e),
+        };
+        (f.id, result)
+    })
+}
+
+/// One response line as the device writes it (without the newline).
+pub fn encode_response_line(id: u64, result: Result<Reply, WireError>) -> Result<String, serde_json::Error> {
+    let result = match result {
+        Ok(reply) => Response::Ok(reply),
+        Err(e) => Response::Err(e),
+    };
+    serde_json::to_string(&ResponseFrame { id, result })
+}
+
 /// Link failures below the device level (connection, protocol).
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
