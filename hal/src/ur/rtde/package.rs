@@ -44,6 +44,8 @@ pub enum PackageError {
     PayloadLength { kind: char, expected: &'static str, got: usize },
     #[error("RTDE '{kind}' package text is not UTF-8")]
     NotUtf8 { kind: char },
+    #[error("RTDE '{kind}' package's accepted byte is {value}, must be 0 or 1")]
+    NotABoolean { kind: char, value: u8 },
     #[error("RTDE text message field longer than 255 bytes ({0})")]
     TextTooLong(usize),
     #[error("buffer of {capacity} bytes cannot hold a {needed}-byte RTDE package")]
@@ -246,6 +248,15 @@ fn at_least(kind: PackageType, payload: &[u8], n: usize, expected: &'static str)
     }
 }
 
+/// The guide's `u8` booleans: 1 success, 0 failure; anything else is a corrupt stream.
+fn boolean(kind: PackageType, b: u8) -> Result<bool, PackageError> {
+    match b {
+        0 => Ok(false),
+        1 => Ok(true),
+        value => Err(PackageError::NotABoolean { kind: char::from(kind.byte()), value }),
+    }
+}
+
 fn be_u32(b: &[u8], at: usize) -> u32 {
     u32::from_be_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
 }
@@ -286,7 +297,7 @@ impl<'a> Package<'a> {
             }
             PackageType::RequestProtocolVersion => {
                 exact(kind, p, 1, "1 (u8 accepted)")?;
-                Self::ProtocolVersionAnswer { accepted: p[0] != 0 }
+                Self::ProtocolVersionAnswer { accepted: boolean(kind, p[0])? }
             }
             PackageType::GetUrControlVersion if from_client => {
                 exact(kind, p, 0, "0")?;
@@ -334,7 +345,7 @@ impl<'a> Package<'a> {
             }
             PackageType::Start => {
                 exact(kind, p, 1, "1 (u8 accepted)")?;
-                Self::StartAnswer { accepted: p[0] != 0 }
+                Self::StartAnswer { accepted: boolean(kind, p[0])? }
             }
             PackageType::Pause if from_client => {
                 exact(kind, p, 0, "0")?;
@@ -342,7 +353,7 @@ impl<'a> Package<'a> {
             }
             PackageType::Pause => {
                 exact(kind, p, 1, "1 (u8 accepted)")?;
-                Self::PauseAnswer { accepted: p[0] != 0 }
+                Self::PauseAnswer { accepted: boolean(kind, p[0])? }
             }
             PackageType::Data => {
                 at_least(kind, p, 1, "at least 1 (u8 recipe id)")?;
@@ -542,6 +553,8 @@ mod tests {
         assert_eq!(Package::decode(&v, C2R), Ok(Package::RequestProtocolVersion { version: 2 }));
         assert!(Package::decode(&v, R2C).is_err(), "the controller's V answer is one byte");
         assert_eq!(Package::decode(&[0, 4, 0x56, 1], R2C), Ok(Package::ProtocolVersionAnswer { accepted: true }));
+        // Found by fuzzing (fuzz/rtde_packages): any non-zero byte used to read as accepted.
+        assert_eq!(Package::decode(&[0, 4, 0x53, 51], R2C), Err(PackageError::NotABoolean { kind: 'S', value: 51 }));
         let o = enc(Package::SetupOutputs { frequency_hz: 125.0, names: "timestamp,actual_q" });
         assert_eq!(
             Package::decode(&o, C2R),
