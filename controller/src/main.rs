@@ -16,6 +16,7 @@ mod bad_input_tests;
 mod cell;
 mod cli;
 mod config;
+mod journal;
 mod motion;
 mod perception;
 mod realtime;

@@ -13,6 +13,7 @@
 use crate::cell::{AttemptRecord, AttemptTruth, CellFault, EpisodeRecord, PosePlanner, Supervisor, TruthSource};
 use crate::config::CellConfig;
 use crate::config::real::RealDeviceConfig;
+use crate::journal::{Journal, JournalEntry};
 use crate::motion::{MotionDone, MotionJob, motion_thread};
 use crate::perception::{Perception, PerceptionFault, PerceptionRequest, PlannedGrasp};
 use crate::realtime::{RtRefused, RtThread};
@@ -297,6 +298,12 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
     };
     let bar = progress.clone();
     let pictures_on = opts.pictures;
+    let journal = std::rc::Rc::new(std::cell::RefCell::new(
+        Journal::open(&opts.out_dir)
+            .with_context(|| format!("opening the run journal in {}", opts.out_dir.display()))?,
+    ));
+    let attempt_journal = std::rc::Rc::clone(&journal);
+    let journal_path = journal.borrow().path().to_owned();
     let mut sup = Supervisor {
         perception_tx: req_tx,
         perception_rx: plan_rx,
@@ -321,6 +328,9 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
         interrupt: std::sync::Arc::clone(&interrupt),
         picture_dir: opts.pictures.then(|| opts.out_dir.clone()),
         on_attempt: Box::new(move |a: &AttemptRecord| {
+            if let Err(e) = attempt_journal.borrow_mut().append(&JournalEntry::Attempt(a)) {
+                tracing::warn!("journal {}: {e}", journal_path.display());
+            }
             let line = attempt_line(a);
             match &bar {
                 Some(b) => b.println(line),
@@ -353,6 +363,9 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
                     "episode {} seed {}: {:?}, {} attempts, {} successes, {} collisions",
                     ep.episode, ep.seed, ep.end, ep.attempts, ep.successes, ep.collisions
                 );
+                if let Err(e) = journal.borrow_mut().append(&JournalEntry::Episode(&ep)) {
+                    tracing::warn!("journal {}: {e}", journal.borrow().path().display());
+                }
                 let interrupted = ep.end == crate::cell::EpisodeEnd::Interrupted;
                 let stop_fault = ep.stop_fault;
                 episodes.push(ep);

@@ -122,6 +122,57 @@ pub fn iceoryx2_config() -> Result<Config, String> {
     }
 }
 
+/// What [`clean_dead_nodes`] found.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct DeadNodeCleanup {
+    /// Process ids of the dead nodes whose resources were removed.
+    pub removed_pids: Vec<i64>,
+    /// Dead nodes that could not be removed, with iceoryx2's reason (another process may
+    /// be removing them at the same moment).
+    pub failed: Vec<String>,
+}
+
+/// Removes the shared-memory resources of every iceoryx2 node whose process died without
+/// removing them itself (killed with SIGKILL, crashed), through iceoryx2's own dead-node
+/// API (`Node::list`, `DeadNodeView::try_remove_stale_resources`). Every publisher and
+/// subscriber runs it when it starts, so the next start after a `kill -9` needs no manual
+/// clean-up; it logs what it removed.
+pub fn clean_dead_nodes(config: &Config) -> Result<DeadNodeCleanup, TransportError> {
+    use iceoryx2::node::NodeView as _;
+    let mut found = DeadNodeCleanup::default();
+    Node::<Svc>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            let pid = view.id().pid::<Svc>().map(|p| i64::from(p.value())).unwrap_or(-1);
+            match view.try_remove_stale_resources() {
+                Ok(()) => found.removed_pids.push(pid),
+                Err(e) => found.failed.push(format!("node of process {pid}: {e:?}")),
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| TransportError::Setup {
+        service: "*".into(),
+        what: "dead-node cleanup",
+        detail: e.to_string(),
+    })?;
+    Ok(found)
+}
+
+/// Process ids of the iceoryx2 nodes on this host whose process is gone but whose
+/// resources are still there (what [`clean_dead_nodes`] would remove), without removing them.
+pub fn dead_node_pids(config: &Config) -> Result<Vec<i64>, TransportError> {
+    use iceoryx2::node::NodeView as _;
+    let mut pids = Vec::new();
+    Node::<Svc>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            pids.push(view.id().pid::<Svc>().map(|p| i64::from(p.value())).unwrap_or(-1));
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| TransportError::Setup { service: "*".into(), what: "node list", detail: e.to_string() })?;
+    Ok(pids)
+}
+
 struct Endpoints {
     // Kept alive for as long as the ports: the node owns their liveness token.
     _node: Node<Svc>,
@@ -141,6 +192,17 @@ fn open_endpoints(service: &str, settings: &ServiceSettings) -> Result<Endpoints
     // Signal handling off: iceoryx2 would otherwise swallow SIGINT/SIGTERM in its waits and
     // the process could not be stopped the usual way.
     let config = iceoryx2_config().map_err(|e| setup("config")(&e))?;
+    let dead = clean_dead_nodes(&config)?;
+    if !dead.removed_pids.is_empty() {
+        tracing::warn!(
+            processes = ?dead.removed_pids,
+            "removed the shared memory of {} dead iceoryx2 node(s): a process on this host was killed before it could clean up",
+            dead.removed_pids.len()
+        );
+    }
+    if !dead.failed.is_empty() {
+        tracing::warn!(nodes = ?dead.failed, "dead iceoryx2 nodes not removed (another process may be removing them)");
+    }
     let node = NodeBuilder::new()
         .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -377,7 +439,14 @@ impl FrameSubscriber {
             let left = deadline.saturating_duration_since(std::time::Instant::now());
             if left.is_zero() {
                 // Reclaim resources of dead peers so publisher_count() is truthful.
-                self.endpoints.frames.try_cleanup_dead_nodes();
+                let cleaned = self.endpoints.frames.try_cleanup_dead_nodes();
+                if cleaned.cleanups > 0 {
+                    tracing::warn!(
+                        service = %self.service,
+                        "removed {} dead iceoryx2 node(s) of this service: its publisher was killed before it could clean up",
+                        cleaned.cleanups
+                    );
+                }
                 return Ok(WaitOutcome::Timeout);
             }
             let guard = self.waitset.attach_notification(&self.listener).map_err(|e| self.io("waitset attach", &e))?;
