@@ -34,6 +34,9 @@ pub enum BenchCmd {
     /// The perception loop beside a VPG-style Python pipeline (numpy, OpenCV,
     /// onnxruntime) on the same model, recorded frames and thread count.
     Compare(crate::cli::bench_compare::CompareArgs),
+    /// The simulated cell for a long run, watched from outside: memory, descriptors,
+    /// shared-memory segments and latency over time, judged against stated bounds.
+    Soak(crate::cli::soak::SoakArgs),
 }
 
 #[derive(Debug, Args)]
@@ -112,6 +115,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         BenchCmd::Perception(a) => perception(a),
         BenchCmd::Compare(a) => crate::cli::bench_compare::compare(a),
+        BenchCmd::Soak(a) => crate::cli::soak::soak(a),
     }
 }
 

@@ -1,49 +1,20 @@
 //! The picture of `hpsg bench compare`: p50 and p99 per stage, Rust beside Python, on a
 //! logarithmic millisecond axis (`compare.png`).
 //!
-//! Drawn with plotters into an RGB buffer and encoded with `png`; text is rasterised with
-//! `ab_glyph` from the Noto Sans bytes of the `notosans` crate, registered once per
-//! process, so no system font is involved.
+//! Drawn with plotters through [`crate::cli::chart`].
 
 use crate::cli::bench_compare::{CompareRow, Percentiles};
-use anyhow::{Context, anyhow};
-use plotters::backend::RGBPixel;
+use crate::cli::chart::{Area, FONT, write_png};
 use plotters::prelude::*;
-use plotters::style::FontStyle;
 use std::path::Path;
 
 const SIZE_PX: (u32, u32) = (1100, 560);
-const FONT: &str = "sans-serif";
-
-fn ensure_font() -> anyhow::Result<()> {
-    static REGISTERED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let ok = *REGISTERED
-        .get_or_init(|| plotters::style::register_font(FONT, FontStyle::Normal, notosans::REGULAR_TTF).is_ok());
-    if ok { Ok(()) } else { Err(anyhow!("the embedded Noto Sans font does not parse")) }
-}
 
 /// Writes the chart of `rows` (stages with numbers on both sides) to `path`.
 pub fn write_chart(path: &Path, rows: &[CompareRow]) -> anyhow::Result<()> {
-    ensure_font()?;
     let rows: Vec<&CompareRow> = rows.iter().filter(|r| r.rust.is_some() && r.python.is_some()).collect();
-    let (w, h) = SIZE_PX;
-    let mut rgb = vec![0u8; 3 * w as usize * h as usize];
-    {
-        let backend =
-            BitMapBackend::<RGBPixel>::with_buffer_and_format(&mut rgb, (w, h)).map_err(|e| anyhow!("{e}"))?;
-        draw(&backend.into_drawing_area(), &rows).map_err(|e| anyhow!("{e}"))?;
-    }
-    let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut writer = enc.write_header()?;
-    writer.write_image_data(&rgb)?;
-    writer.finish()?;
-    Ok(())
+    write_png(path, SIZE_PX, |area| draw(area, &rows))
 }
-
-type Area<'a> = DrawingArea<BitMapBackend<'a, RGBPixel>, plotters::coord::Shift>;
 
 fn draw(area: &Area<'_>, rows: &[&CompareRow]) -> Result<(), Box<dyn std::error::Error>> {
     area.fill(&WHITE)?;

@@ -5,12 +5,15 @@ mod bench_chart;
 mod bench_compare;
 mod calib;
 mod camera;
+mod chart;
 mod demo;
 mod frames;
 mod gripper;
 mod kin;
 mod model;
 mod sim;
+mod soak;
+mod soak_chart;
 mod ur;
 
 use clap::{Parser, Subcommand};
