@@ -254,3 +254,48 @@ fn every_malformed_cell_file_is_refused_with_its_cause() {
         assert!(err.contains("cell.toml"), "{name}: the file is named: {err}");
     }
 }
+
+/// Malformed calibration files: refused by [`Calibration::from_file`] (what the cell
+/// loads before anything moves; the cell's error names the file) with the cause, once.
+#[test]
+fn every_malformed_calibration_is_refused_with_its_cause() {
+    let good = std::fs::read_to_string(repo("calib/cells/sim.toml")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("calib.toml");
+    std::fs::write(&path, &good).unwrap();
+    Calibration::from_file(&path).expect("the shipped sim calibration loads");
+    let big = format!("{good}\n{}", "# padding\n".repeat(120_000));
+    let rot = "    [0.0, -1.0, 0.0],\n    [0.0, 0.0, -1.0],";
+    let cases: Vec<(&str, String, &str)> = vec![
+        ("empty", String::new(), "missing field `version`"),
+        ("oversized", big, "1048576 bytes"),
+        ("not TOML", "version = = 1".into(), "calib.toml"),
+        ("unknown key", good.replace("[grasp]", "[grasp]\nspeed = 1.0"), "unknown field `speed`"),
+        ("future version", good.replace("version = 1", "version = 2"), "version 2"),
+        (
+            "rotation not orthonormal",
+            good.replace(rot, "    [0.0, -1.0, 0.1],\n    [0.0, 0.0, -1.0],"),
+            "not orthonormal",
+        ),
+        ("rotation a reflection", good.replace(rot, "    [0.0, 1.0, 0.0],\n    [0.0, 0.0, -1.0],"), "reflection"),
+        (
+            "infinite translation",
+            good.replace("translation_m = [0.5, 0.0, 1.0]", "translation_m = [0.5, 0.0, inf]"),
+            "finite",
+        ),
+        ("NaN intrinsics", good.replace("fx = 600.0", "fx = nan"), "finite"),
+        ("workspace outside the envelope", good.replace("x_m = [0.15, 0.85]", "x_m = [0.40, 0.85]"), "envelope"),
+        (
+            "camera below the workspace",
+            good.replace("translation_m = [0.5, 0.0, 1.0]", "translation_m = [0.5, 0.0, -1.0]"),
+            "is not above the workspace top",
+        ),
+        ("no-op depth scale", good.replace("depth_scale = 1.0", "depth_scale = 0.0"), "depth_scale"),
+    ];
+    for (name, text, want) in cases {
+        assert_ne!(text, good, "{name}: the case changed nothing");
+        std::fs::write(&path, &text).unwrap();
+        let err = format!("{:#}", Calibration::from_file(&path).expect_err(name));
+        assert_eq!(err.matches(want).count(), 1, "{name}: want {want:?} once in: {err}");
+    }
+}
