@@ -5,7 +5,8 @@
 //! controller killed with SIGKILL never writes it. The journal is what such a run leaves:
 //! every attempt and episode that finished before the kill, each line whole (one `write`
 //! of a complete line to a file opened for appending, then `fdatasync`), so a reader takes
-//! every line that parses and at most loses the attempt that was running.
+//! every line that parses and at most loses the attempt that was running. A new run into
+//! the same folder starts a new journal, as it writes a new report.
 
 use crate::cell::{AttemptRecord, EpisodeRecord};
 use serde::Serialize;
@@ -35,10 +36,13 @@ pub struct Journal {
 }
 
 impl Journal {
-    /// Opens (or creates) `dir/journal.jsonl` for appending.
+    /// Starts `dir/journal.jsonl` (empty), open for appending.
     pub fn open(dir: &Path) -> std::io::Result<Self> {
         let path = dir.join(JOURNAL_FILE);
-        let file = OpenOptions::new().create(true).append(true).open(&path)?;
+        let file = OpenOptions::new().create(true).write(true).truncate(true).open(&path)?;
+        // O_APPEND from here on: every line lands whole at the end.
+        drop(file);
+        let file = OpenOptions::new().append(true).open(&path)?;
         Ok(Self { file, path, line: Vec::with_capacity(4096) })
     }
 
@@ -62,7 +66,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn every_entry_is_one_whole_line_and_reopening_appends() {
+    fn every_entry_is_one_whole_line_and_a_new_run_starts_a_new_journal() {
         let dir = tempfile::tempdir().unwrap();
         let episode = EpisodeRecord {
             episode: 3,
@@ -81,9 +85,10 @@ mod tests {
         }
         let mut j = Journal::open(dir.path()).unwrap();
         j.append(&JournalEntry::Episode(&episode)).unwrap();
+        j.append(&JournalEntry::Episode(&episode)).unwrap();
         let text = std::fs::read_to_string(j.path()).unwrap();
         let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
-        assert_eq!(lines.len(), 2);
+        assert_eq!(lines.len(), 2, "the first run's line is gone, the second run's two are there");
         assert!(text.ends_with('\n'));
         assert_eq!(lines[1]["episode"]["episode"], 3);
     }

@@ -309,3 +309,29 @@ fn a_cell_allowed_to_unlock_recovers_from_one_protective_stop_and_goes_on() {
     let after = motions(&cell.ur.commands_since_mark().expect("marked"));
     assert!(after.len() >= 5, "{after:?}");
 }
+
+#[test]
+fn a_camera_killed_mid_stream_ends_the_run_with_a_camera_fault_and_a_new_camera_runs_again() {
+    let cell = Cell::new("real-camera-kill", 4);
+    let mut camera = cell.camera();
+    let mut run = cell.run();
+    cell.wait_motions(2, &mut run);
+    // SIGKILL, mid-stream: the camera process never removes its iceoryx2 node itself.
+    camera.kill_hard();
+    let out = run.wait_output(HANG_GUARD);
+    assert_eq!(out.status.code(), Some(EXIT_FAULT), "{}", text(&out));
+    let report = cell.report();
+    let ep = &report["episodes"][0];
+    assert_eq!(ep["end"], "stopped", "{ep}");
+    assert!(matches!(ep["stop_fault"].as_str(), Some("camera_gone" | "frame_timeout")), "{ep}\n{}", text(&out));
+    // The controller removed the dead camera's node when its frame wait timed out, and said so.
+    assert!(text(&out).contains("dead iceoryx2 node"), "{}", text(&out));
+    // The next start, with a new camera process on the same service, runs to the end.
+    let _camera = cell.camera();
+    let again = cell.dir.path().join("run2");
+    let out = ChildGuard::spawn(hpsg().args(["run", "--cell"]).arg(&cell.cell).arg("--out").arg(&again))
+        .wait_output(HANG_GUARD);
+    assert!(out.status.success(), "the next start failed:\n{}", text(&out));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(again.join("report.json")).unwrap()).unwrap();
+    assert_eq!(r["attempts"].as_array().map(Vec::len), Some(4), "{}", text(&out));
+}
