@@ -3,7 +3,7 @@
 own specifications, independently of the Rust encoders: RTDE packages as the UR RTDE guide
 lays them out, Modbus RTU frames with their CRC-16 as the Robotiq 2F-85 manual shows them,
 frames as DESIGN.md's 64-byte header, device-link lines as hal/src/link documents them, and
-the repository's own calibration file and reference model. Run from the repository root;
+the repository's own cell and calibration files and reference model. Run from the repository root;
 the corpora are committed, so this only runs again when a format changes."""
 
 import os
@@ -91,7 +91,7 @@ def modbus():
     put("modbus_rtu", "read-input-request", rtu(bytes.fromhex("0904 07D0 0003".replace(" ", ""))))
     put("modbus_rtu", "read-holding-request", rtu(bytes.fromhex("090307D00001")))
     put("modbus_rtu", "read-response", rtu(bytes.fromhex("090406F90000FF0000")))
-    put("modbus_rtu", "activate-request", rtu(bytes.fromhex("091003E80003060100000000000000")[:-2]))
+    put("modbus_rtu", "activate-request", rtu(bytes.fromhex("091003E8000306010000000000")))
     put("modbus_rtu", "write-request", rtu(bytes.fromhex("091003E8000306090000FFFFFF")))
     put("modbus_rtu", "write-response", rtu(bytes.fromhex("091003E80003")))
     put("modbus_rtu", "exception", rtu(bytes.fromhex("099002")))
@@ -131,11 +131,13 @@ def label():
 
 def files():
     shutil.copy(os.path.join(ROOT, "calib", "cells", "sim.toml"), os.path.join(CORPUS, "calibration_toml", "sim.toml"))
+    for cell in ["sim.toml", "ur5e.toml"]:
+        shutil.copy(os.path.join(ROOT, "cells", cell), os.path.join(CORPUS, "cell_toml", cell))
     shutil.copy(os.path.join(ROOT, "models", "shipped", "reference-fcn.onnx"), os.path.join(CORPUS, "onnx_contract", "reference-fcn.onnx"))
 
 
 if __name__ == "__main__":
-    for t in ["calibration_toml", "onnx_contract"]:
+    for t in ["calibration_toml", "cell_toml", "onnx_contract"]:
         os.makedirs(os.path.join(CORPUS, t), exist_ok=True)
     frames()
     rtde_seeds()

@@ -18,7 +18,7 @@ SECONDS_PER_TARGET="${1:-20}"
 shift || true
 TARGETS=("$@")
 if [ ${#TARGETS[@]} -eq 0 ]; then
-    TARGETS=(frame_header calibration_toml onnx_contract link_messages rtde_packages modbus_rtu label_requests)
+    TARGETS=(frame_header calibration_toml cell_toml onnx_contract link_messages rtde_packages modbus_rtu label_requests)
 fi
 CARGO_FUZZ_VERSION=0.13.2
 
