@@ -47,6 +47,10 @@ pub struct ServeOptions {
     pub valid_depth_every: Option<u64>,
     /// Device faults to inject during given attempts.
     pub inject: Vec<Injection>,
+    /// The episode's attempt limit and stuck rule: the controller's (its cell file's
+    /// `[episode]`), passed down so the twin never ends an episode the controller goes on
+    /// with (a blocks30 episode may take 90 attempts; the twin's own default is 30).
+    pub rules: crate::env::EpisodeRules,
 }
 
 /// Which device fault an [`Injection`] raises.
@@ -189,7 +193,7 @@ pub fn serve(opts: &ServeOptions) -> anyhow::Result<()> {
     if let Some(n) = opts.objects {
         scenario = scenario.with_object_count(n).map_err(|e| anyhow::anyhow!("{e}"))?;
     }
-    let config = EnvConfig { scenario, ..EnvConfig::default() };
+    let config = EnvConfig { scenario, rules: opts.rules, ..EnvConfig::default() };
     let env = SimEnv::new(config).context("building the MuJoCo cell")?;
     let cell = env.cell().clone();
     let stop = Arc::new(AtomicBool::new(false));

@@ -307,3 +307,23 @@ fn the_perception_benchmark_times_every_stage_of_every_cycle() {
     assert!(e2e["max_ms"].as_f64().unwrap() >= e2e["p99_ms"].as_f64().unwrap(), "{r}");
     assert!(stdout.contains("frame_to_grasp"), "{stdout}");
 }
+
+/// The episode's rules are the controller's: a cell allowed more attempts than the twin's
+/// own default (30; blocks30 episodes allow 90) runs them all. Before the twin was told the
+/// controller's limit, attempt 31 was refused ("episode is over") and the run ended as a
+/// device fault.
+#[test]
+fn the_twin_follows_the_controllers_attempt_limit_beyond_its_own_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = sim(
+        &["--episodes", "1", "--max-attempts", "33", "--scenario", "blocks30", "--seed", "1000", "--no-pictures"],
+        dir.path(),
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "hpsg sim failed:\n{stderr}");
+    let r = read_report(dir.path());
+    let ep = &r["episodes"][0];
+    let attempts = ep["attempts"].as_u64().unwrap();
+    assert!(attempts > 30 || ep["end"] != "attempt_limit", "{ep}");
+    assert!(r["summary"]["faults"].as_object().is_none_or(|f| f.is_empty()), "{}", r["summary"]);
+}

@@ -270,7 +270,14 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     // A service of our own, so two `hpsg sim` runs on one machine never see each other.
     let service = format!("hpsg/sim/{}/rgbd", std::process::id());
     cell.file.camera.service = service.clone();
-    let mut extra: Vec<String> = Vec::new();
+    // The episode rules are the controller's; the twin is told them, never decides its own.
+    let rules = &cell.file.episode;
+    let mut extra: Vec<String> = vec![
+        "--max-attempts".into(),
+        rules.max_attempts.to_string(),
+        "--stuck-after".into(),
+        rules.stuck_after.to_string(),
+    ];
     if let Some(n) = args.objects {
         extra.extend(["--objects".into(), n.to_string()]);
     }

@@ -39,6 +39,14 @@ struct Args {
     /// `gripper-fault@N` (over-current as attempt N closes); repeatable.
     #[arg(long)]
     inject: Vec<Injection>,
+    /// Attempts per episode at most (the controller's `[episode] max_attempts`; `hpsg sim`
+    /// passes it).
+    #[arg(long, default_value_t = 30)]
+    max_attempts: u32,
+    /// Consecutive attempts without a scene change that end an episode as stuck (the
+    /// controller's `[episode] stuck_after`).
+    #[arg(long, default_value_t = 10)]
+    stuck_after: u32,
     /// More log output (-v debug, -vv trace).
     #[arg(short, long, action = clap::ArgAction::Count)]
     verbose: u8,
@@ -64,6 +72,7 @@ fn main() -> ExitCode {
         camera_frames: args.camera_frames,
         valid_depth_every: args.valid_depth_every,
         inject: args.inject,
+        rules: hpsg_sim::EpisodeRules { max_attempts: args.max_attempts, stuck_after: args.stuck_after },
     };
     match serve(&opts) {
         Ok(()) => ExitCode::SUCCESS,
