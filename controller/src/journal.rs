@@ -39,10 +39,9 @@ impl Journal {
     /// Starts `dir/journal.jsonl` (empty), open for appending.
     pub fn open(dir: &Path) -> std::io::Result<Self> {
         let path = dir.join(JOURNAL_FILE);
-        let file = OpenOptions::new().create(true).write(true).truncate(true).open(&path)?;
-        // O_APPEND from here on: every line lands whole at the end.
-        drop(file);
-        let file = OpenOptions::new().append(true).open(&path)?;
+        // O_APPEND: every line lands whole at the end; emptied once, here.
+        let file = OpenOptions::new().create(true).append(true).open(&path)?;
+        file.set_len(0)?;
         Ok(Self { file, path, line: Vec::with_capacity(4096) })
     }
 

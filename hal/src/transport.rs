@@ -138,22 +138,10 @@ pub struct DeadNodeCleanup {
 /// subscriber runs it when it starts, so the next start after a `kill -9` needs no manual
 /// clean-up; it logs what it removed.
 pub fn clean_dead_nodes(config: &Config) -> Result<DeadNodeCleanup, TransportError> {
-    use iceoryx2::node::NodeView as _;
     let mut found = DeadNodeCleanup::default();
-    Node::<Svc>::list(config, |state| {
-        if let NodeState::Dead(view) = state {
-            let pid = view.id().pid::<Svc>().map(|p| i64::from(p.value())).unwrap_or(-1);
-            match view.try_remove_stale_resources() {
-                Ok(()) => found.removed_pids.push(pid),
-                Err(e) => found.failed.push(format!("node of process {pid}: {e:?}")),
-            }
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| TransportError::Setup {
-        service: "*".into(),
-        what: "dead-node cleanup",
-        detail: e.to_string(),
+    for_each_dead_node(config, "dead-node cleanup", |pid, view| match view.try_remove_stale_resources() {
+        Ok(()) => found.removed_pids.push(pid),
+        Err(e) => found.failed.push(format!("node of process {pid}: {e:?}")),
     })?;
     Ok(found)
 }
@@ -161,16 +149,26 @@ pub fn clean_dead_nodes(config: &Config) -> Result<DeadNodeCleanup, TransportErr
 /// Process ids of the iceoryx2 nodes on this host whose process is gone but whose
 /// resources are still there (what [`clean_dead_nodes`] would remove), without removing them.
 pub fn dead_node_pids(config: &Config) -> Result<Vec<i64>, TransportError> {
-    use iceoryx2::node::NodeView as _;
     let mut pids = Vec::new();
+    for_each_dead_node(config, "node list", |pid, _| pids.push(pid))?;
+    Ok(pids)
+}
+
+/// Calls `f` with the process id (-1 when unreadable) and view of every dead node.
+fn for_each_dead_node(
+    config: &Config,
+    what: &'static str,
+    mut f: impl FnMut(i64, iceoryx2::node::DeadNodeView<Svc>),
+) -> Result<(), TransportError> {
+    use iceoryx2::node::NodeView as _;
     Node::<Svc>::list(config, |state| {
         if let NodeState::Dead(view) = state {
-            pids.push(view.id().pid::<Svc>().map(|p| i64::from(p.value())).unwrap_or(-1));
+            let pid = view.id().pid::<Svc>().map(|p| i64::from(p.value())).unwrap_or(-1);
+            f(pid, view);
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| TransportError::Setup { service: "*".into(), what: "node list", detail: e.to_string() })?;
-    Ok(pids)
+    .map_err(|e| TransportError::Setup { service: "*".into(), what, detail: e.to_string() })
 }
 
 struct Endpoints {

@@ -13,7 +13,7 @@ use hyper_util::client::legacy::connect::HttpConnector;
 use hyper_util::rt::TokioExecutor;
 
 /// What one load run did.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct LoadRun {
     /// Label ids the server answered 201 with.
     pub created: Vec<i64>,
@@ -59,8 +59,7 @@ fn submit(base: &str, name: &str, state: i64) -> Request<Body> {
 
 /// One labeler's session: next, submit, until the server has nothing left for it.
 async fn labeler(client: HttpClient, base: String, name: String) -> LoadRun {
-    let mut run =
-        LoadRun { created: vec![], conflicts: 0, unexpected: vec![], latencies: vec![], wall: Duration::ZERO };
+    let mut run = LoadRun::default();
     let mut n = 0usize;
     loop {
         let next = Request::get(format!("{base}/api/next?name={name}")).body(Body::empty()).expect("request");
@@ -101,8 +100,7 @@ pub async fn run_load(base: &str, labelers: usize) -> LoadRun {
     let tasks: Vec<_> = (0..labelers)
         .map(|i| tokio::spawn(labeler(client.clone(), base.to_string(), format!("load-{i:02}"))))
         .collect();
-    let mut all =
-        LoadRun { created: vec![], conflicts: 0, unexpected: vec![], latencies: vec![], wall: Duration::ZERO };
+    let mut all = LoadRun::default();
     for t in tasks {
         let r = t.await.expect("labeler task");
         all.created.extend(r.created);
