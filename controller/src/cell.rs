@@ -247,7 +247,9 @@ pub struct Supervisor {
     /// Oldest frame (capture → execution) a plan may come from.
     pub max_plan_age: Duration,
     pub joints: Joints,
-    pub out_of_view_ns: u64,
+    /// Frames captured before this (monotonic ns) show a scene that has changed since: the
+    /// arm was in view, the scene was reset, or it was settling.
+    pub scene_valid_from_ns: u64,
     pub protective_stops_this_episode: u32,
     /// Called after each attempt (progress output).
     pub on_attempt: Box<dyn FnMut(&AttemptRecord)>,
@@ -292,8 +294,15 @@ impl Supervisor {
         Ok(done)
     }
 
+    /// The scene may have changed until now (a reset, or a truth source letting it settle):
+    /// perception takes only frames captured after this moment. Frames stamp their capture
+    /// on the host's monotonic clock, which every process on the cell PC shares.
+    fn scene_changed_now(&mut self) {
+        self.scene_valid_from_ns = self.scene_valid_from_ns.max(hpsg_hal::frame::monotonic_now_ns());
+    }
+
     fn after_motion(&mut self, done: &MotionDone) {
-        self.out_of_view_ns = done.out_of_view_ns;
+        self.scene_valid_from_ns = done.out_of_view_ns;
         if let Some(q) = done.joints {
             self.joints = q;
         }
@@ -309,8 +318,11 @@ impl Supervisor {
         let mut timeouts = 0;
         let mut stale = 0;
         loop {
-            let req =
-                PerceptionRequest { not_before_ns: self.out_of_view_ns, joints: self.joints, epsilon: self.epsilon };
+            let req = PerceptionRequest {
+                not_before_ns: self.scene_valid_from_ns,
+                joints: self.joints,
+                epsilon: self.epsilon,
+            };
             self.perception_tx
                 .send(req)
                 .map_err(|_| (CellFault::PerceptionGone, "perception thread is gone".to_string()))?;
@@ -373,7 +385,11 @@ impl Supervisor {
         self.protective_stops_this_episode = 0;
         if let Some(truth) = self.truth.as_mut() {
             match truth.reset(seed) {
-                Ok(n) => rec.objects_at_start = Some(n),
+                Ok(n) => {
+                    rec.objects_at_start = Some(n);
+                    // A frame from before the reset shows the previous episode's table.
+                    self.scene_changed_now();
+                }
                 Err(e) => {
                     tracing::error!("fault device_link: resetting the scene failed: {e:#}; stopping");
                     rec.stop_fault = Some(CellFault::DeviceLink);
@@ -597,6 +613,9 @@ impl Supervisor {
                 Ok(t) => rec.truth = Some(t),
                 Err(e) => tracing::warn!("no ground truth for attempt {attempt}: {e:#}"),
             }
+            // Judging may let the scene settle (the twin steps physics): the next plan
+            // must come from a frame of the judged scene, not one taken while it moved.
+            self.scene_changed_now();
         }
         // Safe reactions to motion-side faults.
         if done.protective_stop.is_some() || rec.fault == Some(CellFault::ProtectiveStop) {
@@ -681,7 +700,7 @@ mod tests {
             motion_deadline: Duration::from_secs(10),
             max_plan_age: Duration::from_secs(1),
             joints: [0.0; 6],
-            out_of_view_ns: 0,
+            scene_valid_from_ns: 0,
             protective_stops_this_episode: 0,
             on_attempt: Box::new(|_| {}),
             oracle: false,

@@ -321,7 +321,7 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
             (file.camera.max_frame_age_ms + file.budgets_ms.named().iter().map(|(_, b)| b).sum::<f64>()) / 1e3,
         ),
         joints: primitive.home,
-        out_of_view_ns: 0,
+        scene_valid_from_ns: 0,
         protective_stops_this_episode: 0,
         oracle: opts.oracle,
         planner: Some(planner),

@@ -127,9 +127,14 @@ impl SimCamera {
         &self.options
     }
 
-    /// Copy the world's visual state (and follow a model rebuild).
-    fn sync(&mut self) -> SimResult<()> {
+    /// Copy the world's visual state (and follow a model rebuild). Returns the monotonic
+    /// time of the copy: the moment the picture shows (a real camera's exposure), which is
+    /// what a frame's capture time must say. Stamped after rendering instead, a frame copied
+    /// while the arm was still moving (or before a scene reset) would pass a controller's
+    /// "captured after the arm left the view" check with a scene that was already gone.
+    fn sync(&mut self) -> SimResult<u64> {
         let w = self.cell.lock();
+        let copied_ns = monotonic_now_ns();
         let rebuilt = self.generation != w.generation || self.data.is_none();
         if rebuilt {
             self.data = Some(MjData::new(w.model.clone()));
@@ -148,13 +153,15 @@ impl SimCamera {
                 view.renderer.update_meshes_from(&model).map_err(render_err)?;
             }
         }
-        Ok(())
+        Ok(copied_ns)
     }
 
-    /// Render the top camera into the renderer's buffers.
-    fn render_top(&mut self) -> SimResult<()> {
-        self.sync()?;
-        self.top.renderer.render().map_err(render_err)
+    /// Render the top camera into the renderer's buffers; returns the capture time (the
+    /// state copy's, see [`Self::sync`]).
+    fn render_top(&mut self) -> SimResult<u64> {
+        let copied_ns = self.sync()?;
+        self.top.renderer.render().map_err(render_err)?;
+        Ok(copied_ns)
     }
 
     /// Convert the last rendered top image into `frame` (header size, scale, time, camera id;
@@ -187,8 +194,7 @@ impl SimCamera {
 
     /// Render one RGB-D frame of the current state into `frame` (sequence untouched).
     pub fn capture(&mut self, frame: &mut RgbdFrame) -> SimResult<()> {
-        self.render_top()?;
-        let t = monotonic_now_ns();
+        let t = self.render_top()?;
         self.write_frame(frame, t)
     }
 
@@ -296,8 +302,7 @@ pub fn run_camera_publisher(cell: &SimCell, config: &PublisherConfig, stop: &Ato
     let mut next = Instant::now();
     while !stop.load(Ordering::Relaxed) && config.max_frames.is_none_or(|m| stats.frames < m) {
         let started = Instant::now();
-        camera.render_top()?;
-        let capture = monotonic_now_ns();
+        let capture = camera.render_top()?;
         let mut result = Ok(());
         let dropout = config.valid_depth_every.is_some_and(|k| k > 1 && (stats.frames + 1) % k != 0);
         publisher.publish_with(|frame| {

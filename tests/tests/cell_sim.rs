@@ -327,3 +327,70 @@ fn the_twin_follows_the_controllers_attempt_limit_beyond_its_own_default() {
     assert!(attempts > 30 || ep["end"] != "attempt_limit", "{ep}");
     assert!(r["summary"]["faults"].as_object().is_none_or(|f| f.is_empty()), "{}", r["summary"]);
 }
+
+/// What an attempt decided and what came of it: everything in its record that a run over
+/// the same seed must reproduce (not its timings, frame numbers or picture names).
+fn attempt_outcomes(r: &serde_json::Value) -> Vec<serde_json::Value> {
+    let seeds: Vec<u64> = r["episodes"].as_array().unwrap().iter().map(|e| e["seed"].as_u64().unwrap()).collect();
+    r["attempts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| {
+            let seed = seeds[a["episode"].as_u64().unwrap() as usize];
+            serde_json::json!({
+                "seed": seed, "attempt": a["attempt"], "action": a["action"], "command": a["command"],
+                "truth": a["truth"], "fault": a["fault"], "device_success": a["device_success"],
+            })
+        })
+        .collect()
+}
+
+/// An episode is a function of its seed, however the processes are scheduled: one run over
+/// seeds 11 and 12 and two runs of one seed each, all three at once so that they load each
+/// other's cores, choose the same grasps (to the bit, Q values included) with the same
+/// outcomes. Two things used to break this: the twin stamped a frame when its render
+/// finished, not when it copied the scene (so a frame of the arm still moving could pass as
+/// taken after it left the view); and the controller accepted frames taken before a scene
+/// reset, or while the twin let the scene settle to judge an attempt.
+#[test]
+fn an_episode_is_a_function_of_its_seed_however_the_runs_are_split() {
+    let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
+    let common = ["--max-attempts", "4", "--no-pictures"];
+    let runs = [("2", "11"), ("1", "11"), ("1", "12")];
+    let children: Vec<_> = runs
+        .iter()
+        .zip(&dirs)
+        .map(|((episodes, seed), dir)| {
+            ChildGuard::spawn(
+                hpsg()
+                    .arg("sim")
+                    .args(["--episodes", episodes, "--seed", seed])
+                    .args(common)
+                    .arg("--out")
+                    .arg(dir.path()),
+            )
+        })
+        .collect();
+    let reports: Vec<_> = children
+        .into_iter()
+        .zip(&dirs)
+        .map(|(child, dir)| {
+            let out = child.wait_output(HANG_GUARD);
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+            read_report(dir.path())
+        })
+        .collect();
+    let whole = attempt_outcomes(&reports[0]);
+    let mut split = attempt_outcomes(&reports[1]);
+    split.extend(attempt_outcomes(&reports[2]));
+    assert!(whole.len() >= 2, "both episodes have attempts: {whole:?}");
+    assert_eq!(whole.len(), split.len(), "attempt counts: whole {whole:?}\nsplit {split:?}");
+    for (w, s) in whole.iter().zip(&split) {
+        assert_eq!(w, s, "the same seed and attempt decided differently");
+    }
+    assert_eq!(
+        reports[0]["summary"]["successes"],
+        reports[1]["summary"]["successes"].as_u64().unwrap() + reports[2]["summary"]["successes"].as_u64().unwrap()
+    );
+}
