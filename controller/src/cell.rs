@@ -42,11 +42,11 @@ use hpsg_hal::devices::{
 };
 use hpsg_hal::kinematics::Joints;
 pub use hpsg_hal::link::AttemptTruth;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
 
 /// Faults of the cell (see the module docs for the reactions).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, strum::IntoStaticStr, strum::EnumIter)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr, strum::EnumIter)]
 #[serde(rename_all = "snake_case")]
 #[strum(serialize_all = "snake_case")]
 pub enum CellFault {
@@ -142,15 +142,45 @@ pub trait TruthSource {
     fn save_picture(&mut self, path: &std::path::Path) -> anyhow::Result<()>;
 }
 
-/// One attempt as the run report lists it.
-#[derive(Debug, Clone, Serialize)]
+/// How an attempt's grasp was chosen: by the policy's selection rule
+/// ([`hpsg_models::select::SelectionMode`]) or by the truth source's scripted policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr)]
+#[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
+pub enum GraspSelection {
+    Greedy,
+    Explore,
+    ExploreFallback,
+    Oracle,
+}
+
+impl From<hpsg_models::select::SelectionMode> for GraspSelection {
+    fn from(mode: hpsg_models::select::SelectionMode) -> Self {
+        use hpsg_models::select::SelectionMode;
+        match mode {
+            SelectionMode::Greedy => Self::Greedy,
+            SelectionMode::Explore => Self::Explore,
+            SelectionMode::ExploreFallback => Self::ExploreFallback,
+        }
+    }
+}
+
+impl GraspSelection {
+    /// snake_case name, as in the records' JSON and the report.
+    pub fn name(self) -> &'static str {
+        self.into()
+    }
+}
+
+/// One attempt as the run report lists it (and as `report.json` is read back).
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AttemptRecord {
     pub episode: u32,
     pub attempt: u32,
     pub frame_sequence: Option<u64>,
     /// `(rotation, row, col)` and Q.
     pub action: Option<[f64; 4]>,
-    pub selection: Option<&'static str>,
+    pub selection: Option<GraspSelection>,
     /// The grasp pose as executed (the plan's, with its chosen yaw).
     pub command: Option<GraspCommand>,
     /// The plan the motion side executed: the joints of every waypoint and the envelope's
@@ -158,6 +188,7 @@ pub struct AttemptRecord {
     pub plan: Option<GraspPlan>,
     pub refused_candidates: u32,
     /// Perception stage times (ms), [`crate::telemetry::STAGES`] order.
+    #[serde(deserialize_with = "crate::nan_null::opt_array")]
     pub stage_ms: Option<[f64; 9]>,
     pub report: Option<GraspReport>,
     /// The controller's verdict from the gripper's object flag.
@@ -170,6 +201,7 @@ pub struct AttemptRecord {
     /// The primitive's phase when a device fault happened.
     pub fault_phase: Option<GraspPhase>,
     /// Wall time of the whole attempt (perceive → motion done), s.
+    #[serde(deserialize_with = "crate::nan_null::f64")]
     pub wall_s: f64,
     /// Overlay picture, relative to the report.
     pub picture: Option<String>,
@@ -195,7 +227,7 @@ impl AttemptRecord {
 }
 
 /// Why an episode ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, strum::IntoStaticStr)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr)]
 #[serde(rename_all = "snake_case")]
 #[strum(serialize_all = "snake_case")]
 pub enum EpisodeEnd {
@@ -217,7 +249,7 @@ impl EpisodeEnd {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EpisodeRecord {
     pub episode: u32,
     pub seed: u64,
@@ -534,7 +566,7 @@ impl Supervisor {
             rec.set_fault(CellFault::NoAction, "scripted policy: nothing left to grasp".into());
             return (rec, None);
         };
-        rec.selection = Some("oracle");
+        rec.selection = Some(GraspSelection::Oracle);
         let Some(planner) = self.planner.as_ref() else {
             rec.set_fault(CellFault::Unplannable, "no planner for the scripted policy's poses".into());
             return (rec, Some(CellFault::Unplannable));

@@ -18,6 +18,7 @@ mod cli;
 mod config;
 mod journal;
 mod motion;
+mod nan_null;
 mod perception;
 mod realtime;
 mod report;

@@ -5,13 +5,13 @@
 //! budget misses) go into the run report.
 
 use hdrhistogram::Histogram;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
 /// The timed stages, in loop order. `FrameToGrasp` is the end-to-end time from the frame's
 /// capture stamp to the planned, checked grasp. A typed index: no name is looked up per
 /// frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, strum::IntoStaticStr, strum::EnumString)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, strum::IntoStaticStr, strum::EnumString)]
 #[serde(rename_all = "snake_case")]
 #[strum(serialize_all = "snake_case")]
 pub enum Stage {
@@ -90,7 +90,7 @@ impl StageHistograms {
                 // The one implementation of latency statistics (values here are µs).
                 let stats = hpsg_models::bench::StageStats::from_histogram(h, 1.0);
                 StageSummary {
-                    stage: stage.name(),
+                    stage: *stage,
                     count: h.len(),
                     p50_ms: stats.median_us / 1e3,
                     p99_ms: stats.p99_us / 1e3,
@@ -104,15 +104,21 @@ impl StageHistograms {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StageSummary {
-    pub stage: &'static str,
+    pub stage: Stage,
     pub count: u64,
+    #[serde(deserialize_with = "crate::nan_null::f64")]
     pub p50_ms: f64,
+    #[serde(deserialize_with = "crate::nan_null::f64")]
     pub p99_ms: f64,
-    /// 99.9th percentile: with `p50_ms`, the jitter (`p999_ms - p50_ms`).
+    /// 99.9th percentile: with `p50_ms`, the jitter (`p999_ms - p50_ms`). NaN in a report
+    /// written before it was recorded.
+    #[serde(default = "crate::nan_null::nan", deserialize_with = "crate::nan_null::f64")]
     pub p999_ms: f64,
+    #[serde(deserialize_with = "crate::nan_null::f64")]
     pub max_ms: f64,
+    #[serde(deserialize_with = "crate::nan_null::f64")]
     pub mean_ms: f64,
     pub budget_misses: u64,
 }

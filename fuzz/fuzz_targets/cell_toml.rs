@@ -1,6 +1,7 @@
 //! Fuzz target: a cell file (`CellConfig::parse`, what `hpsg sim` and `hpsg run` load
 //! first), with the controller's own config modules compiled in (the controller is a
-//! binary crate; these three files are its whole cell-file parser).
+//! binary crate; these files are its whole cell-file parser, with the telemetry types it
+//! names).
 //!
 //! Checked: no panic, and every refusal says why. Relative paths in the file resolve
 //! against `cells/`, so a file that names `../calib/cells/sim.toml` and the shipped model
@@ -11,6 +12,9 @@
 #[allow(dead_code)]
 #[path = "../../controller/src/config/mod.rs"]
 mod config;
+#[allow(dead_code)]
+#[path = "../../controller/src/nan_null.rs"]
+mod nan_null;
 #[allow(dead_code)]
 #[path = "../../controller/src/realtime.rs"]
 mod realtime;

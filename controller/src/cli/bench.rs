@@ -208,7 +208,7 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
         let _ = t.join();
     }
     let stages = p.histograms.summary();
-    let jitter_ms = stages.iter().find(|s| s.stage == Stage::FrameToGrasp.name()).map_or(0.0, |s| s.p999_ms - s.p50_ms);
+    let jitter_ms = stages.iter().find(|s| s.stage == Stage::FrameToGrasp).map_or(0.0, |s| s.p999_ms - s.p50_ms);
     let result = PerceptionBench {
         cycles: u64::from(a.cycles),
         stale_cycles: p.counters.stale_cycles,
@@ -242,7 +242,13 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
     for s in &result.stages {
         println!(
             "{:<16} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>7}",
-            s.stage, s.count, s.p50_ms, s.p99_ms, s.p999_ms, s.max_ms, s.budget_misses
+            s.stage.name(),
+            s.count,
+            s.p50_ms,
+            s.p99_ms,
+            s.p999_ms,
+            s.max_ms,
+            s.budget_misses
         );
     }
     println!("frame_to_grasp jitter (p99.9 - p50): {:.2} ms; {} competing thread(s)", result.jitter_ms, a.load);

@@ -11,6 +11,7 @@ mod frames;
 mod gripper;
 mod kin;
 mod model;
+mod report;
 mod sim;
 mod soak;
 mod soak_chart;
@@ -64,6 +65,9 @@ pub enum Command {
     /// Run the cell on its devices: a real cell's (UR arm, 2F-85) from its file, or a sim
     /// cell's over the device link (`--device ADDR`).
     Run(sim::RunArgs),
+    /// Run reports after the fact: merge shards' reports into one.
+    #[command(subcommand)]
+    Report(report::ReportCmd),
     /// Frame-transport demo: a synthetic camera process and a watcher, over iceoryx2.
     Demo(demo::DemoArgs),
     /// Benchmarks of the running loop (`hpsg bench perception`: frame-to-grasp latency).
@@ -95,5 +99,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Sim(args) => sim::run_sim(*args),
         Command::Run(args) => sim::run_real(args),
         Command::Bench(cmd) => bench::run(cmd),
+        Command::Report(cmd) => report::run(cmd),
     }
 }

@@ -156,14 +156,13 @@ fn finish(opts: &RunOptions, title: &str, scene: &str) -> anyhow::Result<ExitCod
         attempts: &outcome.attempts,
         stages: &outcome.stages,
         frames_accepted: outcome.frames.accepted,
-        frames_rejected: serde_json::json!(
-            hpsg_hal::frame::FrameErrorKind::ALL
-                .iter()
-                .map(|k| (k.name().to_string(), outcome.frames.rejected_of(*k)))
-                .collect::<std::collections::BTreeMap<_, _>>()
-        ),
+        frames_rejected: hpsg_hal::frame::FrameErrorKind::ALL
+            .iter()
+            .map(|k| (k.name().to_string(), outcome.frames.rejected_of(*k)))
+            .collect(),
         envelope_refusals: outcome.envelope_refusals,
         commands_checked: outcome.commands.len(),
+        merge: None,
     };
     let (json, html) = crate::report::write_report(&opts.out_dir, &report)?;
     let summary = crate::report::summarize(&outcome.episodes, &outcome.attempts);

@@ -146,7 +146,7 @@ pub(super) fn stage_bar_chart(h: &mut String, stages: &[StageSummary]) -> fmt::R
             "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{}</text>",
             label_w - 8.0,
             y0 + 1.5 * bar_h + 4.0,
-            html_escape(st.stage)
+            html_escape(st.stage.name())
         )?;
         if st.count == 0 {
             writeln!(
@@ -170,7 +170,7 @@ pub(super) fn stage_bar_chart(h: &mut String, stages: &[StageSummary]) -> fmt::R
                  <text x=\"{:.1}\" y=\"{:.1}\" font-size=\"10\">{}</text>",
                 bar_h - 1.0,
                 BAR_COLOURS[k],
-                html_escape(st.stage),
+                html_escape(st.stage.name()),
                 fmt_ms(v),
                 label_w + w + 4.0,
                 y + bar_h - 1.5,
@@ -195,7 +195,7 @@ pub(super) fn frame_to_grasp_plot(h: &mut String, attempts: &[AttemptRecord], st
     if points.is_empty() {
         return writeln!(h, "<p class=\"note\">No attempt was planned: nothing to plot.</p>");
     }
-    let summary = stages.iter().find(|s| s.stage == "frame_to_grasp" && s.count > 0);
+    let summary = stages.iter().find(|s| s.stage == Stage::FrameToGrasp && s.count > 0);
     let refs: Vec<(&str, f64)> = summary
         .map(|s| vec![("p50", s.p50_ms), ("p99", s.p99_ms)])
         .unwrap_or_default()

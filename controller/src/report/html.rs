@@ -128,6 +128,9 @@ pub(super) fn render_html(
     metrics_section(&mut h, s)?;
     safety_section(&mut h, report)?;
     latency_section(&mut h, report)?;
+    if let Some(info) = report.merge {
+        shards_section(&mut h, info)?;
+    }
     episodes_section(&mut h, report.episodes)?;
     attempts_section(&mut h, report.attempts, picture_exists)?;
     writeln!(
@@ -223,30 +226,15 @@ pub(super) fn safety_section(h: &mut String, r: &RunReport) -> fmt::Result {
         r.envelope_refusals, r.commands_checked
     )?;
     writeln!(h, "<p>Frames accepted: {}.", r.frames_accepted)?;
-    match &r.frames_rejected {
-        serde_json::Value::Object(kinds) => {
-            let total: u64 = kinds.values().filter_map(serde_json::Value::as_u64).sum();
-            writeln!(h, " Rejected: {total}.</p>")?;
-            if !kinds.is_empty() {
-                writeln!(
-                    h,
-                    "<table>\n<thead><tr><th class=\"l\">rejected, by kind</th><th>frames</th></tr></thead>\n<tbody>"
-                )?;
-                for (kind, v) in kinds {
-                    let count = v.as_u64().map_or_else(|| v.to_string(), |c| c.to_string());
-                    let class = if v.as_u64().unwrap_or(0) > 0 { " class=\"bad\"" } else { "" };
-                    writeln!(
-                        h,
-                        "<tr><td class=\"l\">{}</td><td{class}>{}</td></tr>",
-                        html_escape(kind),
-                        html_escape(&count)
-                    )?;
-                }
-                writeln!(h, "</tbody>\n</table>")?;
-            }
+    let kinds = &r.frames_rejected;
+    writeln!(h, " Rejected: {}.</p>", kinds.values().sum::<u64>())?;
+    if !kinds.is_empty() {
+        writeln!(h, "<table>\n<thead><tr><th class=\"l\">rejected, by kind</th><th>frames</th></tr></thead>\n<tbody>")?;
+        for (kind, &count) in kinds {
+            let class = if count > 0 { " class=\"bad\"" } else { "" };
+            writeln!(h, "<tr><td class=\"l\">{}</td><td{class}>{count}</td></tr>", html_escape(kind))?;
         }
-        serde_json::Value::Null => writeln!(h, " Rejected: n/a.</p>")?,
-        other => writeln!(h, " Rejected: {}.</p>", html_escape(&other.to_string()))?,
+        writeln!(h, "</tbody>\n</table>")?;
     }
     writeln!(h, "</section>")
 }
@@ -266,7 +254,7 @@ pub(super) fn latency_section(h: &mut String, r: &RunReport) -> fmt::Result {
             writeln!(
                 h,
                 "<tr><td class=\"l\">{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td{class}>{}</td></tr>",
-                html_escape(st.stage),
+                html_escape(st.stage.name()),
                 st.count,
                 fmt_ms(st.p50_ms),
                 fmt_ms(st.p99_ms),
@@ -351,7 +339,7 @@ pub(super) fn attempts_section(
             )?,
             None => write!(h, "<td colspan=\"4\" class=\"muted\">–</td>")?,
         }
-        write!(h, "<td class=\"l\">{}</td>", html_escape(a.selection.unwrap_or("")))?;
+        write!(h, "<td class=\"l\">{}</td>", html_escape(a.selection.map_or("", crate::cell::GraspSelection::name)))?;
         match &a.command {
             Some(c) => write!(
                 h,
@@ -416,4 +404,43 @@ pub(super) fn attempts_section(
          Command: TCP target in the base frame (m) and gripper yaw. Highlighted: the device verdict differs from \
          the ground truth.</p>\n</section>"
     )
+}
+
+/// A merged report's shards: seeds, tries (a retried shard shows why), node.
+fn shards_section(h: &mut String, info: &MergeInfo) -> fmt::Result {
+    writeln!(h, "<section>\n<h2>Shards</h2>")?;
+    writeln!(
+        h,
+        "<p>Merged from {} shards ({} retried tries in all; only each shard's final try is counted). Stage \
+         latencies: {}.</p>",
+        info.shards.len(),
+        info.retries(),
+        html_escape(&info.stage_percentiles)
+    )?;
+    writeln!(
+        h,
+        "<table>\n<thead><tr><th class=\"l\">shard</th><th class=\"l\">seeds</th><th>attempts</th><th>wall s</th>\
+         <th>tries</th><th class=\"l\">node</th><th class=\"l\">earlier failures</th></tr></thead>\n<tbody>"
+    )?;
+    for s in &info.shards {
+        let seeds = match (s.seeds.first(), s.seeds.last()) {
+            (Some(a), Some(b)) if a != b => format!("{a}..{b} ({})", s.seeds.len()),
+            (Some(a), _) => a.to_string(),
+            _ => "none".into(),
+        };
+        let class = if s.log.tries > 1 { " class=\"bad\"" } else { "" };
+        writeln!(
+            h,
+            "<tr><td class=\"l\">{}</td><td class=\"l\">{}</td><td>{}</td><td>{}</td><td{class}>{}</td>\
+             <td class=\"l\">{}</td><td class=\"l\">{}</td></tr>",
+            html_escape(&s.report),
+            html_escape(&seeds),
+            s.attempts,
+            fmt_f(s.wall_s, 1),
+            s.log.tries,
+            html_escape(s.log.node.as_deref().unwrap_or("")),
+            html_escape(&s.log.failures.join("; "))
+        )?;
+    }
+    writeln!(h, "</tbody>\n</table>\n</section>")
 }

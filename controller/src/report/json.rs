@@ -22,12 +22,14 @@ pub(super) struct JsonReport<'r> {
     stages: &'r [StageSummary],
     episodes: &'r [EpisodeRecord],
     attempts: &'r [AttemptRecord],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    merge: Option<&'r MergeInfo>,
 }
 
 #[derive(Serialize)]
 pub(super) struct JsonFrames<'r> {
     accepted: u64,
-    rejected: &'r serde_json::Value,
+    rejected: &'r BTreeMap<String, u64>,
 }
 
 #[derive(Serialize)]
@@ -56,6 +58,7 @@ pub(super) fn json_document(report: &RunReport, summary: &RunSummary) -> serde_j
         stages: report.stages,
         episodes: report.episodes,
         attempts: report.attempts,
+        merge: report.merge,
     };
     let mut bytes = serde_json::to_vec_pretty(&doc)?;
     bytes.push(b'\n');

@@ -41,6 +41,7 @@
 mod charts;
 mod html;
 mod json;
+mod merge;
 mod metrics;
 #[cfg(test)]
 mod tests;
@@ -48,6 +49,9 @@ mod tests;
 use self::charts::*;
 use self::html::*;
 use self::json::*;
+#[cfg(test)]
+pub use self::merge::{MergeError, SHARD_LOG_FILE};
+pub use self::merge::{MergeInfo, Shard, merge};
 use self::metrics::*;
 pub use self::metrics::{RunSummary, summarize, summary_line};
 use crate::cell::{AttemptRecord, CellFault, EpisodeEnd, EpisodeRecord};
@@ -88,10 +92,12 @@ pub struct RunReport<'a> {
     pub stages: &'a [StageSummary],
     pub frames_accepted: u64,
     /// Rejected frames per kind, e.g. `{"stale": 2, "corrupt": 0}`.
-    pub frames_rejected: serde_json::Value,
+    pub frames_rejected: BTreeMap<String, u64>,
     /// Commands the envelope check refused at the last line before the arm (should be 0).
     pub envelope_refusals: u64,
     pub commands_checked: usize,
+    /// Set on a report merged from shards ([`merge`]): the shards, their tries.
+    pub merge: Option<&'a MergeInfo>,
 }
 
 /// Write `report.json` and `report.html` into `dir` (created if needed). Pictures named

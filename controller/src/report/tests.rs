@@ -11,7 +11,7 @@ fn attempt(episode: u32, attempt: u32) -> AttemptRecord {
         attempt,
         frame_sequence: Some(u64::from(episode * 100 + attempt)),
         action: Some([2.0, 100.0, 120.0, 0.8]),
-        selection: Some("greedy"),
+        selection: Some(crate::cell::GraspSelection::Greedy),
         command: Some(GraspCommand { x: 0.5, y: -0.1, z: 0.02, yaw: std::f64::consts::FRAC_PI_4 }),
         plan: None,
         refused_candidates: 0,
@@ -266,9 +266,9 @@ fn stages() -> Vec<StageSummary> {
     Stage::ALL
         .iter()
         .enumerate()
-        .map(|(i, stage)| (i, stage.name()))
-        .map(|(i, name)| StageSummary {
-            stage: name,
+        .map(|(i, &stage)| (i, stage, stage.name()))
+        .map(|(i, stage, name)| StageSummary {
+            stage,
             count: if name == "wait" { 0 } else { 100 },
             p50_ms: 0.01 * (i + 1) as f64 * 10f64.powi(i as i32 % 4),
             p99_ms: 0.02 * (i + 1) as f64 * 10f64.powi(i as i32 % 4),
@@ -293,9 +293,10 @@ fn report<'a>(e: &'a [EpisodeRecord], a: &'a [AttemptRecord], s: &'a [StageSumma
         attempts: a,
         stages: s,
         frames_accepted: 40,
-        frames_rejected: serde_json::json!({"stale": 2, "corrupt": 0}),
+        frames_rejected: [("stale".to_string(), 2), ("corrupt".to_string(), 0)].into(),
         envelope_refusals: 0,
         commands_checked: 4,
+        merge: None,
     }
 }
 
@@ -395,7 +396,7 @@ fn html_handles_odd_inputs() {
     let attempts = vec![AttemptRecord { stage_ms: Some([f64::NAN; 9]), wall_s: f64::INFINITY, ..attempt(1, 1) }];
     let episodes = vec![episode(1, EpisodeEnd::Stopped, 1)];
     let mut r = report(&episodes, &attempts, &[]);
-    r.frames_rejected = serde_json::json!(3);
+    r.frames_rejected = [("stale".to_string(), 3)].into();
     r.envelope_refusals = 1;
     r.title = String::new();
     let s = summarize(r.episodes, r.attempts);
@@ -412,7 +413,69 @@ fn html_handles_odd_inputs() {
     assert!(html.contains("nothing to plot"));
     assert!(html.contains("Rejected: 3."));
     assert!(html.contains("<span class=\"bad\">1</span> of 4 commands checked"));
-    r.frames_rejected = serde_json::Value::Null;
+    r.frames_rejected.clear();
     let html = render_html(&r, &s, &|_| false).unwrap();
-    assert!(html.contains("Rejected: n/a."));
+    assert!(html.contains("Rejected: 0.</p>") && !html.contains("rejected, by kind"));
+}
+
+/// A run split in two shards (written as real reports, read back) merges into the single
+/// run's report: the same records renumbered, the same summary from the counts, summed
+/// frames; a retried shard is listed, and the HTML shows the shards.
+#[test]
+fn shards_merge_into_the_single_runs_report() {
+    let ep = |i: u32, seed: u64, end| EpisodeRecord { seed, ..episode(i, end, 2) };
+    let whole_e =
+        vec![ep(0, 10, EpisodeEnd::Cleared), ep(1, 11, EpisodeEnd::AttemptLimit), ep(2, 12, EpisodeEnd::Cleared)];
+    let mk = |e: u32, n: u32, success: bool| AttemptRecord {
+        truth: truth(success, !success, 1),
+        picture: Some(format!("frame-{e}{n}.png")),
+        ..attempt(e, n)
+    };
+    let whole_a =
+        vec![mk(0, 1, true), mk(0, 2, true), mk(1, 1, false), mk(1, 2, false), mk(2, 1, true), mk(2, 2, false)];
+    let stages = stages();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("merged");
+    // Shard b holds seeds 10 and 11 (episodes 0, 1); shard a holds seed 12 as its episode 0.
+    let (b_e, b_a) = (whole_e[..2].to_vec(), whole_a[..4].to_vec());
+    let a_e = vec![EpisodeRecord { episode: 0, ..whole_e[2].clone() }];
+    let a_a: Vec<_> = whole_a[4..].iter().map(|a| AttemptRecord { episode: 0, ..a.clone() }).collect();
+    let shard_a = out.join("shards/a");
+    let shard_b = dir.path().join("b");
+    write_report(&shard_a, &report(&a_e, &a_a, &stages)).unwrap();
+    write_report(&shard_b, &report(&b_e, &b_a, &stages)).unwrap();
+    std::fs::write(shard_a.join(SHARD_LOG_FILE), r#"{"tries": 2, "node": "n1", "failures": ["killed by signal 9"]}"#)
+        .unwrap();
+    let shards = vec![Shard::read(&shard_a).unwrap(), Shard::read(&shard_b).unwrap()];
+    let merged = merge(shards, &out).unwrap();
+    let seeds: Vec<u64> = merged.episodes.iter().map(|e| e.seed).collect();
+    assert_eq!(seeds, [10, 11, 12], "ordered by first seed");
+    assert_eq!(merged.episodes.iter().map(|e| e.episode).collect::<Vec<_>>(), [0, 1, 2], "renumbered");
+    let episodes_of: Vec<u32> = merged.attempts.iter().map(|a| a.episode).collect();
+    assert_eq!(episodes_of, [0, 0, 1, 1, 2, 2], "attempts follow their episodes");
+    assert_eq!(merged.attempts[4].picture.as_deref(), Some("shards/a/frame-21.png"), "re-linked inside out");
+    assert!(merged.attempts[0].picture.as_deref().unwrap().starts_with(dir.path().to_str().unwrap()));
+    let one = summarize(&whole_e, &whole_a);
+    let pooled = summarize(&merged.episodes, &merged.attempts);
+    assert_eq!(serde_json::to_value(&pooled).unwrap(), serde_json::to_value(&one).unwrap());
+    assert_eq!(merged.frames_accepted, 80);
+    assert_eq!(merged.frames_rejected["stale"], 4);
+    assert_eq!(merged.info.retries(), 1);
+    let infer = merged.stages.iter().find(|s| s.stage == Stage::Infer).unwrap();
+    assert_eq!((infer.count, infer.budget_misses), (200, 2));
+    write_report(&out, &merged.run_report()).unwrap();
+    let html = std::fs::read_to_string(out.join(HTML_FILE)).unwrap();
+    assert!(html.contains("Merged from 2 shards (1 retried tries") && html.contains("killed by signal 9"), "{html}");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join(JSON_FILE)).unwrap()).unwrap();
+    assert_eq!(json["merge"]["shards"][1]["tries"], 2);
+    // A merged report is not a shard; the same seed twice is refused.
+    assert!(matches!(Shard::read(&out), Err(MergeError::AlreadyMerged { .. })));
+    let twice = vec![Shard::read(&shard_b).unwrap(), Shard::read(&shard_b).unwrap()];
+    assert!(matches!(merge(twice, &out), Err(MergeError::DuplicateSeed { seed: 10, .. })));
+    let mut other = Shard::read(&shard_a).unwrap();
+    other.report.model = "other.onnx".into();
+    assert!(matches!(
+        merge(vec![Shard::read(&shard_b).unwrap(), other], &out),
+        Err(MergeError::Mismatch { field: "model", .. })
+    ));
 }

@@ -1,0 +1,322 @@
+//! One run report from the reports of shards: runs of the same model, cell and scene over
+//! disjoint sets of seeds (`hpsg report merge`, used by the Ray driver in `tools/ray/`).
+//!
+//! The merged `report.json` has the single run's format, and its metrics come from the same
+//! [`summarize`] over the pooled records, so they are computed from the counts, never
+//! averaged from the shards' rates. What is pooled and how:
+//!
+//! * **Episodes and attempts** are kept, in the order of the shards' first seeds, renumbered
+//!   so that episode indices run on (`episode` of an attempt follows its episode). Each keeps
+//!   its seed. A seed in two shards is refused: that shard would count twice.
+//! * **Frames and safety counts** are summed; **wall time** is the sum of the shards'; the
+//!   **devices** line lists each shard's distinct devices.
+//! * **Stage latencies** cannot be pooled from summaries: counts, misses and the mean are
+//!   exact (count-weighted), `max` is the largest, and p50/p99/p99.9 are the **largest
+//!   shard's** (an upper bound); [`MergeInfo::stage_percentiles`] says so in the report.
+//! * Each shard's folder may hold a `shard.json` written by the executor ([`ShardLog`]: how
+//!   many tries it took, on which node, why earlier tries failed); the merged report lists
+//!   it per shard, so a retry is visible, and never counted (only the final try's report is
+//!   merged).
+
+use super::*;
+use serde::Deserialize;
+use std::collections::HashMap;
+
+/// Name of the executor's per-shard log beside its `report.json`.
+pub const SHARD_LOG_FILE: &str = "shard.json";
+
+/// A `report.json` read back: the fields [`super::json`] writes, owned.
+#[derive(Debug, Deserialize)]
+pub struct StoredReport {
+    pub format: String,
+    pub version: u32,
+    pub title: String,
+    pub model: String,
+    pub cell: String,
+    #[serde(default)]
+    pub scene: String,
+    pub devices: String,
+    pub started_utc: String,
+    #[serde(deserialize_with = "crate::nan_null::f64")]
+    pub wall_s: f64,
+    pub frames: StoredFrames,
+    pub safety: StoredSafety,
+    pub stages: Vec<StageSummary>,
+    pub episodes: Vec<EpisodeRecord>,
+    pub attempts: Vec<AttemptRecord>,
+    #[serde(default)]
+    pub merge: Option<MergeInfo>,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct StoredFrames {
+    pub accepted: u64,
+    pub rejected: BTreeMap<String, u64>,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct StoredSafety {
+    pub envelope_refusals: u64,
+    pub commands_checked: usize,
+}
+
+/// What an executor records about one shard (`shard.json`); every field optional.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct ShardLog {
+    /// Tries it took (1 when it never failed).
+    #[serde(default = "one")]
+    pub tries: u32,
+    /// Where the final try ran.
+    #[serde(default)]
+    pub node: Option<String>,
+    /// Why each earlier try failed, in order.
+    #[serde(default)]
+    pub failures: Vec<String>,
+}
+
+fn one() -> u32 {
+    1
+}
+
+/// One shard as the merged report lists it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ShardInfo {
+    /// The shard's folder, as given.
+    pub report: String,
+    /// Its episodes' seeds, in order.
+    pub seeds: Vec<u64>,
+    pub attempts: usize,
+    pub wall_s: f64,
+    #[serde(flatten)]
+    pub log: ShardLog,
+}
+
+/// The `merge` section of a merged report.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MergeInfo {
+    pub shards: Vec<ShardInfo>,
+    /// How p50/p99/p99.9 of the stages were combined.
+    pub stage_percentiles: String,
+}
+
+impl MergeInfo {
+    /// Shard tries beyond the first, over all shards.
+    pub fn retries(&self) -> u32 {
+        self.shards.iter().map(|s| s.log.tries.saturating_sub(1)).sum()
+    }
+}
+
+/// Why shards cannot be merged.
+#[derive(Debug, thiserror::Error)]
+pub enum MergeError {
+    #[error("reading {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("{path} is not a run report: {source}")]
+    Parse { path: PathBuf, source: serde_json::Error },
+    #[error("{path}: format {format:?} version {version}, this hpsg reads {REPORT_FORMAT:?} version {REPORT_VERSION}")]
+    Format { path: PathBuf, format: String, version: u32 },
+    #[error("{path} is itself a merged report: merge its shards instead")]
+    AlreadyMerged { path: PathBuf },
+    #[error("{path} ran {field} {theirs:?}, the first shard {ours:?}: shards must be one evaluation")]
+    Mismatch { path: PathBuf, field: &'static str, ours: String, theirs: String },
+    #[error("seed {seed} is in {first} and in {second}: a shard would count twice")]
+    DuplicateSeed { seed: u64, first: PathBuf, second: PathBuf },
+    #[error("{path}: attempt of episode {episode}, which the report does not list")]
+    OrphanAttempt { path: PathBuf, episode: u32 },
+    #[error("nothing to merge")]
+    Empty,
+}
+
+/// A shard's report and its executor log, read from its folder.
+#[derive(Debug)]
+pub struct Shard {
+    pub dir: PathBuf,
+    pub report: StoredReport,
+    pub log: ShardLog,
+}
+
+impl Shard {
+    /// Read `dir/report.json` (and `dir/shard.json` when present).
+    pub fn read(dir: &Path) -> Result<Self, MergeError> {
+        let path = dir.join(JSON_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|source| MergeError::Read { path: path.clone(), source })?;
+        let report: StoredReport =
+            serde_json::from_str(&text).map_err(|source| MergeError::Parse { path: path.clone(), source })?;
+        if report.format != REPORT_FORMAT || report.version != REPORT_VERSION {
+            return Err(MergeError::Format { path, format: report.format, version: report.version });
+        }
+        if report.merge.is_some() {
+            return Err(MergeError::AlreadyMerged { path });
+        }
+        let log_path = dir.join(SHARD_LOG_FILE);
+        let log = match std::fs::read_to_string(&log_path) {
+            Ok(text) => serde_json::from_str(&text).map_err(|source| MergeError::Parse { path: log_path, source })?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => ShardLog { tries: 1, ..ShardLog::default() },
+            Err(source) => return Err(MergeError::Read { path: log_path, source }),
+        };
+        Ok(Self { dir: dir.to_path_buf(), report, log })
+    }
+
+    fn first_seed(&self) -> u64 {
+        self.report.episodes.iter().map(|e| e.seed).min().unwrap_or(u64::MAX)
+    }
+}
+
+/// The pooled records and counts of a merge, ready for [`write_report`] via [`Merged::run_report`].
+#[derive(Debug)]
+pub struct Merged {
+    pub title: String,
+    pub model: String,
+    pub cell: String,
+    pub scene: String,
+    pub devices: String,
+    pub started_utc: String,
+    pub wall_s: f64,
+    pub episodes: Vec<EpisodeRecord>,
+    pub attempts: Vec<AttemptRecord>,
+    pub stages: Vec<StageSummary>,
+    pub frames_accepted: u64,
+    pub frames_rejected: BTreeMap<String, u64>,
+    pub envelope_refusals: u64,
+    pub commands_checked: usize,
+    pub info: MergeInfo,
+}
+
+impl Merged {
+    /// The report to write (pictures are linked relative to `out`).
+    pub fn run_report(&self) -> RunReport<'_> {
+        RunReport {
+            title: self.title.clone(),
+            model: self.model.clone(),
+            cell: self.cell.clone(),
+            scene: self.scene.clone(),
+            devices: self.devices.clone(),
+            started_utc: self.started_utc.clone(),
+            wall_s: self.wall_s,
+            episodes: &self.episodes,
+            attempts: &self.attempts,
+            stages: &self.stages,
+            frames_accepted: self.frames_accepted,
+            frames_rejected: self.frames_rejected.clone(),
+            envelope_refusals: self.envelope_refusals,
+            commands_checked: self.commands_checked,
+            merge: Some(&self.info),
+        }
+    }
+}
+
+/// Merge `shards` (any order) into one report written to `out`: pictures are re-linked
+/// relative to `out`.
+pub fn merge(mut shards: Vec<Shard>, out: &Path) -> Result<Merged, MergeError> {
+    shards.sort_by_key(Shard::first_seed);
+    let first = shards.first().ok_or(MergeError::Empty)?;
+    let mut merged = Merged {
+        title: first.report.title.clone(),
+        model: first.report.model.clone(),
+        cell: first.report.cell.clone(),
+        scene: first.report.scene.clone(),
+        devices: first.report.devices.clone(),
+        started_utc: String::new(),
+        wall_s: 0.0,
+        episodes: Vec::new(),
+        attempts: Vec::new(),
+        stages: Vec::new(),
+        frames_accepted: 0,
+        frames_rejected: BTreeMap::new(),
+        envelope_refusals: 0,
+        commands_checked: 0,
+        info: MergeInfo {
+            shards: Vec::new(),
+            stage_percentiles: "p50, p99 and p99.9 are the largest shard's (an upper bound); count, mean, max and \
+                                budget misses are exact"
+                .into(),
+        },
+    };
+    let mut seen: HashMap<u64, PathBuf> = HashMap::new();
+    let mut stage_parts: Vec<&StageSummary> = Vec::new();
+    let mut devices: Vec<&String> = Vec::new();
+    for shard in &shards {
+        let r = &shard.report;
+        let path = shard.dir.join(JSON_FILE);
+        for (field, ours, theirs) in
+            [("model", &merged.model, &r.model), ("cell", &merged.cell, &r.cell), ("scene", &merged.scene, &r.scene)]
+        {
+            if ours != theirs {
+                return Err(MergeError::Mismatch { path, field, ours: ours.clone(), theirs: theirs.clone() });
+            }
+        }
+        for e in &r.episodes {
+            if let Some(prev) = seen.insert(e.seed, shard.dir.clone()) {
+                return Err(MergeError::DuplicateSeed { seed: e.seed, first: prev, second: shard.dir.clone() });
+            }
+        }
+        let offset = merged.episodes.len() as u32;
+        let renumber: HashMap<u32, u32> =
+            r.episodes.iter().enumerate().map(|(i, e)| (e.episode, offset + i as u32)).collect();
+        merged.episodes.extend(r.episodes.iter().map(|e| EpisodeRecord { episode: renumber[&e.episode], ..e.clone() }));
+        for a in &r.attempts {
+            let episode = *renumber
+                .get(&a.episode)
+                .ok_or(MergeError::OrphanAttempt { path: path.clone(), episode: a.episode })?;
+            let picture = a.picture.as_ref().map(|p| relink(&shard.dir.join(p), out));
+            merged.attempts.push(AttemptRecord { episode, picture, ..a.clone() });
+        }
+        // Each shard drove its own devices (its own twin, port, node): all are listed.
+        if !devices.contains(&&r.devices) {
+            devices.push(&r.devices);
+        }
+        merged.wall_s += r.wall_s;
+        if !r.started_utc.is_empty() && (merged.started_utc.is_empty() || r.started_utc < merged.started_utc) {
+            merged.started_utc = r.started_utc.clone();
+        }
+        merged.frames_accepted += r.frames.accepted;
+        for (kind, n) in &r.frames.rejected {
+            *merged.frames_rejected.entry(kind.clone()).or_default() += n;
+        }
+        merged.envelope_refusals += r.safety.envelope_refusals;
+        merged.commands_checked += r.safety.commands_checked;
+        stage_parts.extend(&r.stages);
+        merged.info.shards.push(ShardInfo {
+            report: shard.dir.display().to_string(),
+            seeds: r.episodes.iter().map(|e| e.seed).collect(),
+            attempts: r.attempts.len(),
+            wall_s: r.wall_s,
+            log: shard.log.clone(),
+        });
+    }
+    merged.stages = pool_stages(&stage_parts);
+    merged.devices = devices.iter().map(|d| d.as_str()).collect::<Vec<_>>().join(" | ");
+    Ok(merged)
+}
+
+/// `path` relative to `out` when it lies inside it, else as it is.
+fn relink(path: &Path, out: &Path) -> String {
+    path.strip_prefix(out).unwrap_or(path).display().to_string()
+}
+
+/// Stage summaries pooled in [`Stage::ALL`] order (see the module docs for what is exact).
+fn pool_stages(parts: &[&StageSummary]) -> Vec<StageSummary> {
+    Stage::ALL
+        .iter()
+        .filter_map(|&stage| {
+            let of: Vec<&&StageSummary> = parts.iter().filter(|s| s.stage == stage).collect();
+            if of.is_empty() {
+                return None;
+            }
+            let count: u64 = of.iter().map(|s| s.count).sum();
+            let counted = || of.iter().filter(|s| s.count > 0);
+            let largest = |f: fn(&StageSummary) -> f64| counted().map(|s| f(s)).fold(0.0, f64::max);
+            let weighted: f64 = counted().map(|s| s.mean_ms * s.count as f64).sum();
+            Some(StageSummary {
+                stage,
+                count,
+                p50_ms: largest(|s| s.p50_ms),
+                p99_ms: largest(|s| s.p99_ms),
+                p999_ms: largest(|s| s.p999_ms),
+                max_ms: largest(|s| s.max_ms),
+                mean_ms: if count > 0 { weighted / count as f64 } else { 0.0 },
+                budget_misses: of.iter().map(|s| s.budget_misses).sum(),
+            })
+        })
+        .collect()
+}
