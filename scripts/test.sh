@@ -4,6 +4,7 @@
 # built first, in the same profile as the tests.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
-./scripts/setup.sh
+# The Ray driver's test (tests/tests/ray_cluster.rs) needs its venv: ask set-up for it.
+HPSG_SETUP_RAY=1 ./scripts/setup.sh
 cargo build --workspace --bins --locked
 cargo test --workspace --locked "$@"

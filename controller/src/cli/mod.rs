@@ -23,10 +23,13 @@ use std::process::ExitCode;
 /// Default iceoryx2 service of the cell's camera (see `hpsg_hal::transport`).
 pub const DEFAULT_SERVICE: &str = hpsg_hal::transport::DEFAULT_CAMERA_SERVICE;
 
+/// `hpsg --version`: the crate version and the commit it was built from (build.rs).
+pub const VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), " (", env!("HPSG_GIT_COMMIT"), ")");
+
 #[derive(Debug, Parser)]
 #[command(
     name = "hpsg",
-    version,
+    version = VERSION,
     about = "HPSG grasping cell: camera transport, policy runtime, simulated and real cell"
 )]
 pub struct Cli {

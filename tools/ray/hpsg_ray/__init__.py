@@ -1,0 +1,13 @@
+"""hpsg-ray: evaluations of the HPSG cell spread over a Ray cluster.
+
+An evaluation of N episodes from seed S0 is split into seeded shards of K episodes; each
+shard is one ``hpsg sim`` run, a Ray task with a CPU reservation, on whichever node Ray
+places it. The driver keeps each shard's final ``report.json`` under ``OUT/shards/`` with a
+``shard.json`` (tries, node, why earlier tries failed) and merges them with ``hpsg report
+merge`` into ``OUT/report.json`` + ``OUT/report.html``: the single run's format, counts
+summed, rates recomputed from the counts by the same code that writes a single run's.
+
+Modules: ``shards`` (the seeded split, pure), ``executor`` (Ray tasks, node version check,
+retries), ``cli`` (the ``hpsg-ray`` command), ``netns`` (loopback inside a fresh network
+namespace, for the tests).
+"""

@@ -1,0 +1,118 @@
+"""The cluster half of `tests/tests/ray_cluster.rs` (run there inside `unshare --net`).
+
+In a network namespace of its own (only loopback exists, so nothing Ray or hpsg opens is
+reachable from outside): starts a 2-node `ray.cluster_utils.Cluster`, runs the driver over
+the given seeds as shards of one episode into OUT/split, then again into OUT/killed while a
+watcher SIGKILLs the `hpsg sim` of one shard mid-run. The Rust test compares both merged
+reports with a single-process run. Writes OUT/check.json: interfaces, nodes, the kill.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+
+from hpsg_ray import cli, netns  # noqa: E402
+
+
+def sim_processes(seed: int) -> list[int]:
+    """Pids of `hpsg sim` runs whose first seed is `seed`."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            argv = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        args = [a.decode(errors="replace") for a in argv]
+        if len(args) > 2 and args[0].endswith("hpsg") and args[1] == "sim" and ["--seed", str(seed)] in [
+            args[i : i + 2] for i in range(len(args) - 1)
+        ]:
+            found.append(int(entry))
+    return found
+
+
+def kill_mid_run(seed: int, after_s: float, record: dict, stop: threading.Event) -> None:
+    """SIGKILL the first `hpsg sim` of `seed` once it has run `after_s` seconds."""
+    while not stop.is_set():
+        pids = sim_processes(seed)
+        if pids:
+            time.sleep(after_s)
+            alive = [p for p in pids if Path(f"/proc/{p}").exists()]
+            if alive:
+                os.kill(alive[0], signal.SIGKILL)
+                record.update({"killed_pid": alive[0], "seed": seed, "after_s": after_s})
+                return
+        time.sleep(0.05)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("--hpsg", required=True)
+    p.add_argument("--model", required=True)
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--episodes", type=int, default=4)
+    p.add_argument("--seed", type=int, default=21)
+    p.add_argument("--kill-seed", type=int, required=True)
+    p.add_argument("sim_args", nargs=argparse.REMAINDER)
+    a = p.parse_args()
+    netns.loopback_up()
+    check = {"interfaces": netns.interfaces()}
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    common = [
+        "eval", "--address", cluster.address, "--hpsg", a.hpsg, "--model", a.model,
+        "--episodes", str(a.episodes), "--seed", str(a.seed), "--shard-size", "1", "--cpus-per-shard", "1",
+    ]
+    try:
+        check["split_rc"] = cli.main([*common, "--out", str(a.out / "split"), *a.sim_args])
+        kill: dict = {}
+        stop = threading.Event()
+        watcher = threading.Thread(target=kill_mid_run, args=(a.kill_seed, 3.0, kill, stop), daemon=True)
+        watcher.start()
+        check["killed_rc"] = cli.main([*common, "--out", str(a.out / "killed"), *a.sim_args])
+        stop.set()
+        check["kill"] = kill
+        import ray
+
+        check["nodes"] = len([n for n in ray.nodes() if n["Alive"]])
+        # A third node whose hpsg answers another version: the driver refuses the cluster.
+        cluster.add_node(num_cpus=1, env_vars={"HPSG_TEST_OTHER_BUILD": "1"})
+        cluster.wait_for_nodes()
+        wrapper = a.out / "hpsg-wrapper"
+        wrapper.write_text(
+            "#!/bin/sh\n"
+            'if [ -n "$HPSG_TEST_OTHER_BUILD" ] && [ "$1" = --version ]; then echo "hpsg 0.0.0 (other)"; exit 0; fi\n'
+            f'exec {a.hpsg} "$@"\n'
+        )
+        wrapper.chmod(0o755)
+        refused = [*common, "--out", str(a.out / "refused")]
+        refused[refused.index("--hpsg") + 1] = str(wrapper)
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            check["refused_rc"] = cli.main(refused)
+        check["refused_message"] = err.getvalue()
+    finally:
+        import ray
+
+        ray.shutdown()
+        cluster.shutdown()
+    (a.out / "check.json").write_text(json.dumps(check, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
