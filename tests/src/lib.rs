@@ -107,3 +107,23 @@ pub fn summary_json(out: &Output) -> serde_json::Value {
     });
     serde_json::from_str(last).unwrap_or_else(|e| panic!("bad JSON summary {last:?}: {e}"))
 }
+
+/// Per attempt of a run report, what a run over the same seed must reproduce: its episode's
+/// seed, the attempt number, the chosen action (Q value included), the command, the ground
+/// truth and the fault; not timings, frame numbers or picture names.
+pub fn attempt_outcomes(report: &serde_json::Value) -> Vec<serde_json::Value> {
+    let seeds: Vec<u64> =
+        report["episodes"].as_array().expect("episodes").iter().map(|e| e["seed"].as_u64().expect("seed")).collect();
+    report["attempts"]
+        .as_array()
+        .expect("attempts")
+        .iter()
+        .map(|a| {
+            serde_json::json!({
+                "seed": seeds[a["episode"].as_u64().expect("episode") as usize], "attempt": a["attempt"],
+                "action": a["action"], "command": a["command"], "truth": a["truth"], "fault": a["fault"],
+                "device_success": a["device_success"],
+            })
+        })
+        .collect()
+}

@@ -4,7 +4,7 @@
 //!
 //! Every limit on a wait here is a hang guard, not a timing assertion.
 
-use hpsg_e2e::{ChildGuard, hpsg, repo_root};
+use hpsg_e2e::{ChildGuard, attempt_outcomes, hpsg, repo_root};
 use std::path::Path;
 use std::time::Duration;
 
@@ -326,24 +326,6 @@ fn the_twin_follows_the_controllers_attempt_limit_beyond_its_own_default() {
     let attempts = ep["attempts"].as_u64().unwrap();
     assert!(attempts > 30 || ep["end"] != "attempt_limit", "{ep}");
     assert!(r["summary"]["faults"].as_object().is_none_or(|f| f.is_empty()), "{}", r["summary"]);
-}
-
-/// What an attempt decided and what came of it: everything in its record that a run over
-/// the same seed must reproduce (not its timings, frame numbers or picture names).
-fn attempt_outcomes(r: &serde_json::Value) -> Vec<serde_json::Value> {
-    let seeds: Vec<u64> = r["episodes"].as_array().unwrap().iter().map(|e| e["seed"].as_u64().unwrap()).collect();
-    r["attempts"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|a| {
-            let seed = seeds[a["episode"].as_u64().unwrap() as usize];
-            serde_json::json!({
-                "seed": seed, "attempt": a["attempt"], "action": a["action"], "command": a["command"],
-                "truth": a["truth"], "fault": a["fault"], "device_success": a["device_success"],
-            })
-        })
-        .collect()
 }
 
 /// An episode is a function of its seed, however the processes are scheduled: one run over

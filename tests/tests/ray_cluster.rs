@@ -8,7 +8,7 @@
 //! same seeds as one `hpsg sim` process at the same time, and checks that both merged
 //! reports equal it: the same attempts with the same outcomes, the same metrics.
 
-use hpsg_e2e::{ChildGuard, hpsg, repo_root, workspace_bin};
+use hpsg_e2e::{ChildGuard, attempt_outcomes, hpsg, repo_root, workspace_bin};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
@@ -26,22 +26,6 @@ fn ray_python() -> PathBuf {
 fn read_json(path: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-/// Per attempt, what a run over the same seed must reproduce (keyed by seed, not index).
-fn outcomes(r: &serde_json::Value) -> Vec<serde_json::Value> {
-    let seeds: Vec<u64> = r["episodes"].as_array().unwrap().iter().map(|e| e["seed"].as_u64().unwrap()).collect();
-    r["attempts"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|a| {
-            serde_json::json!({
-                "seed": seeds[a["episode"].as_u64().unwrap() as usize], "attempt": a["attempt"],
-                "action": a["action"], "command": a["command"], "truth": a["truth"], "fault": a["fault"],
-            })
-        })
-        .collect()
 }
 
 /// Episode records without their index and wall-clock facts.
@@ -104,7 +88,7 @@ fn shards_on_a_two_node_ray_cluster_merge_into_the_single_runs_report_even_when_
     for run in ["split", "killed"] {
         let merged = read_json(&dir.path().join(run).join("report.json"));
         assert_eq!(merged["summary"], single["summary"], "{run}: the same metrics");
-        assert_eq!(outcomes(&merged), outcomes(&single), "{run}: the same attempts and outcomes");
+        assert_eq!(attempt_outcomes(&merged), attempt_outcomes(&single), "{run}: the same attempts and outcomes");
         assert_eq!(episodes(&merged), episodes(&single), "{run}: the same episodes");
         let shards = merged["merge"]["shards"].as_array().unwrap();
         assert_eq!(shards.len(), 4, "{run}");

@@ -30,12 +30,13 @@ pub fn run(cmd: ReportCmd) -> anyhow::Result<ExitCode> {
 }
 
 fn merge(args: &MergeArgs) -> anyhow::Result<ExitCode> {
-    use crate::report::{Shard, merge, summarize, summary_line, write_report};
+    use crate::report::{MergeInfo, Shard, merge, summarize, summary_line, write_report};
     let shards = args.shards.iter().map(|d| Shard::read(d)).collect::<Result<Vec<_>, _>>()?;
     let n = shards.len();
     let merged = merge(shards, &args.out)?;
     let (json, html) = write_report(&args.out, &merged.run_report())?;
     println!("{}", summary_line(&summarize(&merged.episodes, &merged.attempts)));
-    println!("merged {n} shards ({} retried tries): {} ({})", merged.info.retries(), html.display(), json.display());
+    let retries = merged.merge.as_ref().map_or(0, MergeInfo::retries);
+    println!("merged {n} shards ({retries} retried tries): {} ({})", html.display(), json.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -25,7 +25,8 @@ use std::collections::HashMap;
 /// Name of the executor's per-shard log beside its `report.json`.
 pub const SHARD_LOG_FILE: &str = "shard.json";
 
-/// A `report.json` read back: the fields [`super::json`] writes, owned.
+/// A `report.json` read back (the fields [`super::json`] writes, owned), or the report a
+/// [`merge`] makes.
 #[derive(Debug, Deserialize)]
 pub struct StoredReport {
     pub format: String,
@@ -162,28 +163,9 @@ impl Shard {
     }
 }
 
-/// The pooled records and counts of a merge, ready for [`write_report`] via [`Merged::run_report`].
-#[derive(Debug)]
-pub struct Merged {
-    pub title: String,
-    pub model: String,
-    pub cell: String,
-    pub scene: String,
-    pub devices: String,
-    pub started_utc: String,
-    pub wall_s: f64,
-    pub episodes: Vec<EpisodeRecord>,
-    pub attempts: Vec<AttemptRecord>,
-    pub stages: Vec<StageSummary>,
-    pub frames_accepted: u64,
-    pub frames_rejected: BTreeMap<String, u64>,
-    pub envelope_refusals: u64,
-    pub commands_checked: usize,
-    pub info: MergeInfo,
-}
-
-impl Merged {
-    /// The report to write (pictures are linked relative to `out`).
+impl StoredReport {
+    /// This report as [`write_report`] takes it (a merged one's pictures are linked relative
+    /// to the folder it was merged for).
     pub fn run_report(&self) -> RunReport<'_> {
         RunReport {
             title: self.title.clone(),
@@ -196,41 +178,42 @@ impl Merged {
             episodes: &self.episodes,
             attempts: &self.attempts,
             stages: &self.stages,
-            frames_accepted: self.frames_accepted,
-            frames_rejected: self.frames_rejected.clone(),
-            envelope_refusals: self.envelope_refusals,
-            commands_checked: self.commands_checked,
-            merge: Some(&self.info),
+            frames_accepted: self.frames.accepted,
+            frames_rejected: self.frames.rejected.clone(),
+            envelope_refusals: self.safety.envelope_refusals,
+            commands_checked: self.safety.commands_checked,
+            merge: self.merge.as_ref(),
         }
     }
 }
 
 /// Merge `shards` (any order) into one report written to `out`: pictures are re-linked
 /// relative to `out`.
-pub fn merge(mut shards: Vec<Shard>, out: &Path) -> Result<Merged, MergeError> {
+pub fn merge(mut shards: Vec<Shard>, out: &Path) -> Result<StoredReport, MergeError> {
     shards.sort_by_key(Shard::first_seed);
     let first = shards.first().ok_or(MergeError::Empty)?;
-    let mut merged = Merged {
+    let mut merged = StoredReport {
+        format: REPORT_FORMAT.into(),
+        version: REPORT_VERSION,
         title: first.report.title.clone(),
         model: first.report.model.clone(),
         cell: first.report.cell.clone(),
         scene: first.report.scene.clone(),
-        devices: first.report.devices.clone(),
+        devices: String::new(),
         started_utc: String::new(),
         wall_s: 0.0,
+        frames: StoredFrames { accepted: 0, rejected: BTreeMap::new() },
+        safety: StoredSafety { envelope_refusals: 0, commands_checked: 0 },
+        stages: Vec::new(),
         episodes: Vec::new(),
         attempts: Vec::new(),
-        stages: Vec::new(),
-        frames_accepted: 0,
-        frames_rejected: BTreeMap::new(),
-        envelope_refusals: 0,
-        commands_checked: 0,
-        info: MergeInfo {
-            shards: Vec::new(),
-            stage_percentiles: "p50, p99 and p99.9 are the largest shard's (an upper bound); count, mean, max and \
-                                budget misses are exact"
-                .into(),
-        },
+        merge: None,
+    };
+    let mut info = MergeInfo {
+        shards: Vec::new(),
+        stage_percentiles: "p50, p99 and p99.9 are the largest shard's (an upper bound); count, mean, max and \
+                            budget misses are exact"
+            .into(),
     };
     let mut seen: HashMap<u64, PathBuf> = HashMap::new();
     let mut stage_parts: Vec<&StageSummary> = Vec::new();
@@ -269,14 +252,14 @@ pub fn merge(mut shards: Vec<Shard>, out: &Path) -> Result<Merged, MergeError> {
         if !r.started_utc.is_empty() && (merged.started_utc.is_empty() || r.started_utc < merged.started_utc) {
             merged.started_utc = r.started_utc.clone();
         }
-        merged.frames_accepted += r.frames.accepted;
+        merged.frames.accepted += r.frames.accepted;
         for (kind, n) in &r.frames.rejected {
-            *merged.frames_rejected.entry(kind.clone()).or_default() += n;
+            *merged.frames.rejected.entry(kind.clone()).or_default() += n;
         }
-        merged.envelope_refusals += r.safety.envelope_refusals;
-        merged.commands_checked += r.safety.commands_checked;
+        merged.safety.envelope_refusals += r.safety.envelope_refusals;
+        merged.safety.commands_checked += r.safety.commands_checked;
         stage_parts.extend(&r.stages);
-        merged.info.shards.push(ShardInfo {
+        info.shards.push(ShardInfo {
             report: shard.dir.display().to_string(),
             seeds: r.episodes.iter().map(|e| e.seed).collect(),
             attempts: r.attempts.len(),
@@ -286,6 +269,7 @@ pub fn merge(mut shards: Vec<Shard>, out: &Path) -> Result<Merged, MergeError> {
     }
     merged.stages = pool_stages(&stage_parts);
     merged.devices = devices.iter().map(|d| d.as_str()).collect::<Vec<_>>().join(" | ");
+    merged.merge = Some(info);
     Ok(merged)
 }
 

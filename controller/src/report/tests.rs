@@ -458,9 +458,9 @@ fn shards_merge_into_the_single_runs_report() {
     let one = summarize(&whole_e, &whole_a);
     let pooled = summarize(&merged.episodes, &merged.attempts);
     assert_eq!(serde_json::to_value(&pooled).unwrap(), serde_json::to_value(&one).unwrap());
-    assert_eq!(merged.frames_accepted, 80);
-    assert_eq!(merged.frames_rejected["stale"], 4);
-    assert_eq!(merged.info.retries(), 1);
+    assert_eq!(merged.frames.accepted, 80);
+    assert_eq!(merged.frames.rejected["stale"], 4);
+    assert_eq!(merged.merge.as_ref().unwrap().retries(), 1);
     let infer = merged.stages.iter().find(|s| s.stage == Stage::Infer).unwrap();
     assert_eq!((infer.count, infer.budget_misses), (200, 2));
     write_report(&out, &merged.run_report()).unwrap();
