@@ -42,18 +42,37 @@ def sim_processes(seed: int) -> list[int]:
     return found
 
 
-def kill_mid_run(seed: int, after_s: float, record: dict, stop: threading.Event) -> None:
-    """SIGKILL the first `hpsg sim` of `seed` once it has run `after_s` seconds."""
+def children(pid: int) -> list[int]:
+    """Pids whose parent is `pid`."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+        except OSError:
+            continue
+        # Field 4 (after the parenthesised command name) is the parent pid.
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            found.append(int(entry))
+    return found
+
+
+def kill_mid_run(seed: int, record: dict, stop: threading.Event) -> None:
+    """SIGKILL the first `hpsg sim` of `seed` once its twin runs, i.e. mid-run.
+
+    Keyed on the run's own progress (its `hpsg-twin` child exists), not on a delay: an
+    episode takes 2 s on one machine and 10 s on another, and a fixed delay once let the
+    shard finish before the kill (CI, stop 28).
+    """
     while not stop.is_set():
-        pids = sim_processes(seed)
-        if pids:
-            time.sleep(after_s)
-            alive = [p for p in pids if Path(f"/proc/{p}").exists()]
-            if alive:
-                os.kill(alive[0], signal.SIGKILL)
-                record.update({"killed_pid": alive[0], "seed": seed, "after_s": after_s})
+        for pid in sim_processes(seed):
+            twins = children(pid)
+            if twins and Path(f"/proc/{pid}").exists():
+                os.kill(pid, signal.SIGKILL)
+                record.update({"killed_pid": pid, "seed": seed, "twin_pids": twins})
                 return
-        time.sleep(0.05)
+        time.sleep(0.02)
 
 
 def main() -> int:
@@ -81,7 +100,7 @@ def main() -> int:
         check["split_rc"] = cli.main([*common, "--out", str(a.out / "split"), *a.sim_args])
         kill: dict = {}
         stop = threading.Event()
-        watcher = threading.Thread(target=kill_mid_run, args=(a.kill_seed, 3.0, kill, stop), daemon=True)
+        watcher = threading.Thread(target=kill_mid_run, args=(a.kill_seed, kill, stop), daemon=True)
         watcher.start()
         check["killed_rc"] = cli.main([*common, "--out", str(a.out / "killed"), *a.sim_args])
         stop.set()
