@@ -25,6 +25,18 @@ pub enum PrefError {
     LabelerKindMismatch { name: String, existing: String, requested: String },
     #[error("collection {0} exists with different settings: {1}")]
     CollectionMismatch(i64, String),
+    #[error(
+        "{from_db}: state (episode {episode}, step {step}) of collection {collection} differs from the one {into_db} \
+         already holds; nothing of {from_db} was merged"
+    )]
+    StateConflict { from_db: PathBuf, into_db: PathBuf, collection: i64, episode: u32, step: u32 },
+    #[error(
+        "{from_db}: {labeler}'s label of state (episode {episode}, step {step}) differs from the one {into_db} \
+         already holds; nothing of {from_db} was merged"
+    )]
+    LabelConflict { from_db: PathBuf, into_db: PathBuf, labeler: String, episode: u32, step: u32 },
+    #[error("{0}: a database cannot be merged into itself")]
+    MergeIntoItself(PathBuf),
     #[error("corrupt record: {0}")]
     Corrupt(String),
     #[error("JSON: {0}")]

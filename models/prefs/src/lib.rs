@@ -9,7 +9,8 @@
 //!   noise;
 //! * [`agreement`]: pairwise agreement and Kendall's tau-b between two labelers;
 //! * [`export`]: the C(4,2) pairs, their mirror images, and the state-level 9:1 split;
-//! * [`sample`]: a small self-contained copy of some states, for tests and examples.
+//! * [`sample`]: a small self-contained copy of some states, for tests and examples;
+//! * [`merge`]: databases (e.g. collection shards) imported into one, by state key.
 //!
 //! Collection (which needs the twin) lives in `hpsg-train collect`; the labelling page in
 //! `hpsg-label`. Neither this crate nor they are linked into the deploy binary.
@@ -17,6 +18,7 @@
 pub mod agreement;
 pub mod error;
 pub mod export;
+pub mod merge;
 pub mod oracle;
 pub mod oracle_pass;
 pub mod pictures;

@@ -10,6 +10,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::error::{PrefError, PrefResult};
 use crate::record::{CANDIDATES, CollectionId};
 
 /// One picture of a state.
@@ -52,4 +53,23 @@ pub fn pictures_root(db: &Path) -> PathBuf {
 /// A state's folder relative to the pictures root.
 pub fn state_dir(collection: CollectionId, episode: u32, step: u32) -> PathBuf {
     PathBuf::from(format!("c{}", collection.0)).join(format!("e{episode:05}-s{step:03}"))
+}
+
+/// Makes `to` a copy of the state folder `from` (its files; an existing `to` is replaced);
+/// how many files were copied.
+pub(crate) fn copy_state_pictures(from: &Path, to: &Path) -> PrefResult<u64> {
+    if to.exists() {
+        std::fs::remove_dir_all(to).map_err(PrefError::io(to))?;
+    }
+    std::fs::create_dir_all(to).map_err(PrefError::io(to))?;
+    let mut n = 0;
+    for entry in std::fs::read_dir(from).map_err(PrefError::io(from))? {
+        let entry = entry.map_err(PrefError::io(from))?;
+        if entry.file_type().map_err(PrefError::io(entry.path()))?.is_file() {
+            let dest = to.join(entry.file_name());
+            std::fs::copy(entry.path(), &dest).map_err(PrefError::io(&dest))?;
+            n += 1;
+        }
+    }
+    Ok(n)
 }

@@ -9,7 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::error::{PrefError, PrefResult};
-use crate::pictures::pictures_root;
+use crate::pictures::{copy_state_pictures, pictures_root};
 use crate::record::StateId;
 use crate::store::PrefStore;
 
@@ -79,17 +79,7 @@ pub fn write_sample(store: &PrefStore, keep: &[StateId], out: &Path) -> PrefResu
 
     let mut picture_files = 0u64;
     for &id in keep {
-        let from = store.state_picture_dir(id)?;
-        let to = sample.state_picture_dir(id)?;
-        std::fs::create_dir_all(&to).map_err(PrefError::io(&to))?;
-        for entry in std::fs::read_dir(&from).map_err(PrefError::io(&from))? {
-            let entry = entry.map_err(PrefError::io(&from))?;
-            if entry.file_type().map_err(PrefError::io(entry.path()))?.is_file() {
-                let dest = to.join(entry.file_name());
-                std::fs::copy(entry.path(), &dest).map_err(PrefError::io(&dest))?;
-                picture_files += 1;
-            }
-        }
+        picture_files += copy_state_pictures(&store.state_picture_dir(id)?, &sample.state_picture_dir(id)?)?;
     }
     Ok(SampleSummary { db: out.to_owned(), states: keep.to_vec(), labels, picture_files })
 }

@@ -135,23 +135,63 @@ impl PrefStore {
 
     /// The collection with `spec`'s model, scenario and seed, created if new.
     pub fn collection(&mut self, spec: &CollectionSpec) -> PrefResult<CollectionId> {
-        let seed = spec.seed as i64;
-        let existing: Option<(i64, String)> = self
+        collection_id(&self.conn, spec)
+    }
+
+    /// Every collection with its spec, by id.
+    pub fn collections(&self) -> PrefResult<Vec<(CollectionId, CollectionSpec)>> {
+        let mut st =
+            self.conn.prepare("SELECT id, model, model_sha256, scenario, seed FROM collections ORDER BY id")?;
+        let rows = st
+            .query_map([], |r| {
+                Ok((
+                    CollectionId(r.get(0)?),
+                    CollectionSpec {
+                        model: r.get(1)?,
+                        model_sha256: r.get(2)?,
+                        scenario: r.get(3)?,
+                        seed: r.get::<_, i64>(4)? as u64,
+                    },
+                ))
+            })?
+            .collect::<Result<_, _>>()?;
+        Ok(rows)
+    }
+
+    /// The committed state `(episode, step)` of `collection`, if any.
+    pub fn state_at(&self, collection: CollectionId, episode: u32, step: u32) -> PrefResult<Option<StateId>> {
+        Ok(self
             .conn
             .query_row(
-                "SELECT id, model FROM collections WHERE model_sha256 = ?1 AND scenario = ?2 AND seed = ?3",
-                params![spec.model_sha256, spec.scenario, seed],
-                |r| Ok((r.get(0)?, r.get(1)?)),
+                "SELECT id FROM states WHERE collection_id = ?1 AND episode = ?2 AND step = ?3",
+                params![collection.0, episode, step],
+                |r| Ok(StateId(r.get(0)?)),
             )
-            .optional()?;
-        if let Some((id, _)) = existing {
-            return Ok(CollectionId(id));
-        }
-        self.conn.execute(
-            "INSERT INTO collections (model, model_sha256, scenario, seed) VALUES (?1, ?2, ?3, ?4)",
-            params![spec.model, spec.model_sha256, spec.scenario, seed],
+            .optional()?)
+    }
+
+    /// When a state was committed, UTC, ISO 8601 (SQLite's clock).
+    pub fn state_created_at(&self, state: StateId) -> PrefResult<String> {
+        self.conn
+            .query_row("SELECT created_at FROM states WHERE id = ?1", [state.0], |r| r.get(0))
+            .optional()?
+            .ok_or(PrefError::NoState(state.0))
+    }
+
+    /// The label `labeler` gave `state`, if any.
+    pub fn label_of(&self, state: StateId, labeler: LabelerId) -> PrefResult<Option<LabelRecord>> {
+        let mut st = self.conn.prepare(
+            "SELECT l.id, l.state_id, b.name, b.kind, l.verdict, l.rank0, l.rank1, l.rank2, l.rank3,
+                    l.deciding_rule, l.duration_ms, l.created_at
+             FROM labels l JOIN labelers b ON b.id = l.labeler_id WHERE l.state_id = ?1 AND l.labeler_id = ?2",
         )?;
-        Ok(CollectionId(self.conn.last_insert_rowid()))
+        st.query_row(params![state.0, labeler.0], label_from_row).optional()?.transpose()
+    }
+
+    /// A transaction on this store's connection that its `&self` methods (and the crate's
+    /// row functions) run inside, for [`crate::merge`].
+    pub(crate) fn begin(&self) -> PrefResult<rusqlite::Transaction<'_>> {
+        Ok(self.conn.unchecked_transaction()?)
     }
 
     /// Whether the state `(episode, step)` of `collection` is committed.
@@ -172,64 +212,22 @@ impl PrefStore {
         count(&self.conn, "SELECT COUNT(*) FROM states WHERE collection_id = ?1", [collection.0])
     }
 
-    /// The highest episode index with a committed state in `collection` (where a resumed
-    /// collection picks up).
-    pub fn last_episode(&self, collection: CollectionId) -> PrefResult<Option<u32>> {
-        Ok(self.conn.query_row("SELECT MAX(episode) FROM states WHERE collection_id = ?1", [collection.0], |r| {
-            r.get::<_, Option<u32>>(0)
-        })?)
+    /// The highest episode index in `episodes` with a committed state in `collection`
+    /// (where a resumed collection, or a resumed shard of one, picks up).
+    pub fn last_episode(&self, collection: CollectionId, episodes: std::ops::Range<u32>) -> PrefResult<Option<u32>> {
+        Ok(self.conn.query_row(
+            "SELECT MAX(episode) FROM states WHERE collection_id = ?1 AND episode >= ?2 AND episode < ?3",
+            params![collection.0, episodes.start, episodes.end],
+            |r| r.get::<_, Option<u32>>(0),
+        )?)
     }
 
     /// Commits a state and its four candidates in one transaction.
     pub fn insert_state(&mut self, s: &NewState) -> PrefResult<StateId> {
         let tx = self.conn.transaction()?;
-        tx.execute(
-            "INSERT INTO states (collection_id, episode, step, episode_seed, objects_in_scene) VALUES (?1, ?2, ?3, ?4, ?5)",
-            params![s.collection.0, s.episode, s.step, s.episode_seed as i64, s.objects_in_scene],
-        )?;
-        let id = tx.last_insert_rowid();
-        {
-            let mut cand = tx.prepare(
-                "INSERT INTO candidates (state_id, idx, kind, rotation, row, col, x_m, y_m, z_m, yaw_rad, q_value,
-                    success, descent_collision, scene_changed, touched, target_object, surface_slope_rad,
-                    axis_angle_rad, com_distance_m)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19)",
-            )?;
-            let mut disp = tx.prepare(
-                "INSERT INTO displacements (state_id, idx, object, moved_m, rotated_rad, fate)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
-            )?;
-            for (i, c) in s.candidates.iter().enumerate() {
-                let kind: &str = c.kind.into();
-                cand.execute(params![
-                    id,
-                    i as i64,
-                    kind,
-                    c.action.rotation as i64,
-                    c.action.row as i64,
-                    c.action.col as i64,
-                    c.pose.x,
-                    c.pose.y,
-                    c.pose.z,
-                    c.pose.yaw,
-                    c.q_value,
-                    c.outcome.success,
-                    c.outcome.descent_collision,
-                    c.outcome.scene_changed,
-                    c.outcome.touched,
-                    c.geometry.target_object,
-                    c.geometry.surface_slope_rad,
-                    c.geometry.axis_angle_rad,
-                    c.geometry.com_distance_m,
-                ])?;
-                for d in &c.outcome.displacements {
-                    let fate: &str = d.fate.into();
-                    disp.execute(params![id, i as i64, d.object, d.moved_m, d.rotated_rad, fate])?;
-                }
-            }
-        }
+        let id = insert_state_rows(&tx, s, None)?;
         tx.commit()?;
-        Ok(StateId(id))
+        Ok(id)
     }
 
     /// Every state id, in collection order.
@@ -298,27 +296,7 @@ impl PrefStore {
     /// The labeler called `name`, created as `kind` if new; an existing labeler of the
     /// other kind is refused (a person cannot label as the oracle or the reverse).
     pub fn labeler(&mut self, name: &LabelerName, kind: LabelerKind) -> PrefResult<Labeler> {
-        let kind_str: &str = kind.into();
-        let existing: Option<(i64, String)> = self
-            .conn
-            .query_row("SELECT id, kind FROM labelers WHERE name = ?1", [name.as_str()], |r| Ok((r.get(0)?, r.get(1)?)))
-            .optional()?;
-        let id = match existing {
-            Some((_, k)) if k != kind_str => {
-                return Err(PrefError::LabelerKindMismatch {
-                    name: name.to_string(),
-                    existing: k,
-                    requested: kind_str.into(),
-                });
-            }
-            Some((id, _)) => id,
-            None => {
-                self.conn
-                    .execute("INSERT INTO labelers (name, kind) VALUES (?1, ?2)", params![name.as_str(), kind_str])?;
-                self.conn.last_insert_rowid()
-            }
-        };
-        Ok(Labeler { id: LabelerId(id), name: name.clone(), kind })
+        labeler_row(&self.conn, name, kind)
     }
 
     /// Every labeler, by name.
@@ -355,45 +333,7 @@ impl PrefStore {
 
     /// Commits a label. A second label of the same state by the same labeler is refused.
     pub fn insert_label(&mut self, label: &NewLabel) -> PrefResult<i64> {
-        let ranks: [Option<u8>; CANDIDATES] = match label.verdict {
-            Verdict::Ranked(r) => r.ranks().map(Some),
-            Verdict::Skip => [None; CANDIDATES],
-        };
-        let verdict = match label.verdict {
-            Verdict::Ranked(_) => "ranked",
-            Verdict::Skip => "skip",
-        };
-        let result = self.conn.execute(
-            "INSERT INTO labels (state_id, labeler_id, verdict, rank0, rank1, rank2, rank3, deciding_rule, duration_ms)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
-            params![
-                label.state.0,
-                label.labeler.0,
-                verdict,
-                ranks[0],
-                ranks[1],
-                ranks[2],
-                ranks[3],
-                label.deciding_rule.map(Rule::number),
-                label.duration_ms as i64,
-            ],
-        );
-        match result {
-            Ok(_) => Ok(self.conn.last_insert_rowid()),
-            Err(rusqlite::Error::SqliteFailure(e, _))
-                if e.extended_code.get() == rusqlite::ffi::SQLITE_CONSTRAINT_UNIQUE =>
-            {
-                let name: String =
-                    self.conn.query_row("SELECT name FROM labelers WHERE id = ?1", [label.labeler.0], |r| r.get(0))?;
-                Err(PrefError::AlreadyLabelled { state: label.state.0, labeler: name })
-            }
-            Err(rusqlite::Error::SqliteFailure(e, _))
-                if e.extended_code.get() == rusqlite::ffi::SQLITE_CONSTRAINT_FOREIGNKEY =>
-            {
-                Err(PrefError::NoState(label.state.0))
-            }
-            Err(e) => Err(e.into()),
-        }
+        insert_label_row(&self.conn, label, None)
     }
 
     /// Every label, by state then labeler name.
@@ -418,6 +358,147 @@ impl PrefStore {
         }
         Ok(Progress { states, labelled, per_labeler })
     }
+}
+
+/// The rows of a state and its candidates, inside the caller's transaction; `created_at`
+/// keeps an imported state's time (`None`: now).
+pub(crate) fn insert_state_rows(tx: &Connection, s: &NewState, created_at: Option<&str>) -> PrefResult<StateId> {
+    tx.execute(
+        "INSERT INTO states (collection_id, episode, step, episode_seed, objects_in_scene, created_at)
+         VALUES (?1, ?2, ?3, ?4, ?5, COALESCE(?6, strftime('%Y-%m-%dT%H:%M:%fZ', 'now')))",
+        params![s.collection.0, s.episode, s.step, s.episode_seed as i64, s.objects_in_scene, created_at],
+    )?;
+    let id = tx.last_insert_rowid();
+    {
+        let mut cand = tx.prepare(
+            "INSERT INTO candidates (state_id, idx, kind, rotation, row, col, x_m, y_m, z_m, yaw_rad, q_value,
+                success, descent_collision, scene_changed, touched, target_object, surface_slope_rad,
+                axis_angle_rad, com_distance_m)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19)",
+        )?;
+        let mut disp = tx.prepare(
+            "INSERT INTO displacements (state_id, idx, object, moved_m, rotated_rad, fate)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+        )?;
+        for (i, c) in s.candidates.iter().enumerate() {
+            let kind: &str = c.kind.into();
+            cand.execute(params![
+                id,
+                i as i64,
+                kind,
+                c.action.rotation as i64,
+                c.action.row as i64,
+                c.action.col as i64,
+                c.pose.x,
+                c.pose.y,
+                c.pose.z,
+                c.pose.yaw,
+                c.q_value,
+                c.outcome.success,
+                c.outcome.descent_collision,
+                c.outcome.scene_changed,
+                c.outcome.touched,
+                c.geometry.target_object,
+                c.geometry.surface_slope_rad,
+                c.geometry.axis_angle_rad,
+                c.geometry.com_distance_m,
+            ])?;
+            for d in &c.outcome.displacements {
+                let fate: &str = d.fate.into();
+                disp.execute(params![id, i as i64, d.object, d.moved_m, d.rotated_rad, fate])?;
+            }
+        }
+    }
+    Ok(StateId(id))
+}
+
+/// A label row (see [`PrefStore::insert_label`]), on `conn` or inside its transaction;
+/// `created_at` keeps an imported label's time (`None`: now).
+pub(crate) fn insert_label_row(conn: &Connection, label: &NewLabel, created_at: Option<&str>) -> PrefResult<i64> {
+    let ranks: [Option<u8>; CANDIDATES] = match label.verdict {
+        Verdict::Ranked(r) => r.ranks().map(Some),
+        Verdict::Skip => [None; CANDIDATES],
+    };
+    let verdict = match label.verdict {
+        Verdict::Ranked(_) => "ranked",
+        Verdict::Skip => "skip",
+    };
+    let result = conn.execute(
+        "INSERT INTO labels (state_id, labeler_id, verdict, rank0, rank1, rank2, rank3, deciding_rule, duration_ms,
+            created_at)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, COALESCE(?10, strftime('%Y-%m-%dT%H:%M:%fZ', 'now')))",
+        params![
+            label.state.0,
+            label.labeler.0,
+            verdict,
+            ranks[0],
+            ranks[1],
+            ranks[2],
+            ranks[3],
+            label.deciding_rule.map(Rule::number),
+            label.duration_ms as i64,
+            created_at,
+        ],
+    );
+    match result {
+        Ok(_) => Ok(conn.last_insert_rowid()),
+        Err(rusqlite::Error::SqliteFailure(e, _))
+            if e.extended_code.get() == rusqlite::ffi::SQLITE_CONSTRAINT_UNIQUE =>
+        {
+            let name: String =
+                conn.query_row("SELECT name FROM labelers WHERE id = ?1", [label.labeler.0], |r| r.get(0))?;
+            Err(PrefError::AlreadyLabelled { state: label.state.0, labeler: name })
+        }
+        Err(rusqlite::Error::SqliteFailure(e, _))
+            if e.extended_code.get() == rusqlite::ffi::SQLITE_CONSTRAINT_FOREIGNKEY =>
+        {
+            Err(PrefError::NoState(label.state.0))
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// The collection with `spec` on `conn` (or inside its transaction), created if new.
+pub(crate) fn collection_id(conn: &Connection, spec: &CollectionSpec) -> PrefResult<CollectionId> {
+    let seed = spec.seed as i64;
+    let existing: Option<(i64, String)> = conn
+        .query_row(
+            "SELECT id, model FROM collections WHERE model_sha256 = ?1 AND scenario = ?2 AND seed = ?3",
+            params![spec.model_sha256, spec.scenario, seed],
+            |r| Ok((r.get(0)?, r.get(1)?)),
+        )
+        .optional()?;
+    if let Some((id, _)) = existing {
+        return Ok(CollectionId(id));
+    }
+    conn.execute(
+        "INSERT INTO collections (model, model_sha256, scenario, seed) VALUES (?1, ?2, ?3, ?4)",
+        params![spec.model, spec.model_sha256, spec.scenario, seed],
+    )?;
+    Ok(CollectionId(conn.last_insert_rowid()))
+}
+
+/// The labeler `name` on `conn` (or inside its transaction), created as `kind` if new.
+pub(crate) fn labeler_row(conn: &Connection, name: &LabelerName, kind: LabelerKind) -> PrefResult<Labeler> {
+    let kind_str: &str = kind.into();
+    let existing: Option<(i64, String)> = conn
+        .query_row("SELECT id, kind FROM labelers WHERE name = ?1", [name.as_str()], |r| Ok((r.get(0)?, r.get(1)?)))
+        .optional()?;
+    let id = match existing {
+        Some((_, k)) if k != kind_str => {
+            return Err(PrefError::LabelerKindMismatch {
+                name: name.to_string(),
+                existing: k,
+                requested: kind_str.into(),
+            });
+        }
+        Some((id, _)) => id,
+        None => {
+            conn.execute("INSERT INTO labelers (name, kind) VALUES (?1, ?2)", params![name.as_str(), kind_str])?;
+            conn.last_insert_rowid()
+        }
+    };
+    Ok(Labeler { id: LabelerId(id), name: name.clone(), kind })
 }
 
 /// A `COUNT(*)` query.

@@ -3,8 +3,6 @@
 //! build's schema, the oracle still labels it as it did when it was collected, its export
 //! counts its pairs, and a sample of it is self-contained.
 
-use std::path::{Path, PathBuf};
-
 use hpsg_prefs::export::{ExportOptions, export};
 use hpsg_prefs::oracle::{OracleConfig, label};
 use hpsg_prefs::pictures::Picture;
@@ -12,34 +10,8 @@ use hpsg_prefs::sample::{spread, write_sample};
 use hpsg_prefs::schema::SCHEMA_VERSION;
 use hpsg_prefs::{CANDIDATES, CandidateKind, LabelerKind, PrefStore, StateId, Verdict};
 
-const SAMPLE: &str = "tests/data/blocks10-sample.sqlite";
-const PICTURES_PER_STATE: u64 = 2 + 3 * CANDIDATES as u64;
-
-fn sample_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE)
-}
-
-/// A private copy of the sample (opening a database writes its WAL beside it).
-fn copy_of_sample(dir: &Path) -> PathBuf {
-    let db = dir.join("sample.sqlite");
-    std::fs::copy(sample_path(), &db).expect("copy the sample database");
-    let from = sample_path().with_extension("pictures");
-    for entry in walk(&from) {
-        let to = db.with_extension("pictures").join(entry.strip_prefix(&from).expect("under the pictures root"));
-        std::fs::create_dir_all(to.parent().expect("a parent")).expect("mkdir");
-        std::fs::copy(&entry, &to).expect("copy a picture");
-    }
-    db
-}
-
-fn walk(dir: &Path) -> Vec<PathBuf> {
-    let mut files = Vec::new();
-    for entry in std::fs::read_dir(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
-        let path = entry.expect("dir entry").path();
-        if path.is_dir() { files.extend(walk(&path)) } else { files.push(path) }
-    }
-    files
-}
+mod common;
+use common::{PICTURES_PER_STATE, copy_of_sample};
 
 #[test]
 fn the_committed_sample_opens_at_this_schema_with_every_picture() {

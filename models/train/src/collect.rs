@@ -62,12 +62,49 @@ pub struct CollectConfig {
     pub model: PathBuf,
     pub scenario: String,
     pub calibration: PathBuf,
-    /// States in the collection when done (committed ones count: a resumed run adds the
-    /// rest).
-    pub states: u64,
+    /// How much: a number of states, or a range of episodes (a shard).
+    pub target: CollectTarget,
     pub db: PathBuf,
     pub seed: u64,
     pub rules: EpisodeRules,
+}
+
+/// How much a run collects. Committed states count: a resumed run adds the rest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CollectTarget {
+    /// Episodes 0, 1, ... until the collection holds this many states (the last episode
+    /// may stop part-way).
+    States(u64),
+    /// Every state of the episodes `first..first + count`, each played to its end: one
+    /// shard of a collection spread over machines (`hpsg-ray collect`); the shards'
+    /// databases are merged by state key (`hpsg-train prefs merge`).
+    Episodes { first: u32, count: u32 },
+}
+
+impl CollectTarget {
+    /// The episodes this target may touch.
+    fn episodes(self) -> std::ops::Range<u32> {
+        match self {
+            CollectTarget::States(_) => 0..u32::MAX,
+            CollectTarget::Episodes { first, count } => first..first.saturating_add(count),
+        }
+    }
+
+    /// Whether a run with `states` committed, about to play `episode`, is done.
+    fn reached(self, states: u64, episode: u32) -> bool {
+        match self {
+            CollectTarget::States(n) => states >= n,
+            CollectTarget::Episodes { .. } => episode >= self.episodes().end,
+        }
+    }
+
+    /// Progress in the target's unit: `(done, total)`.
+    fn progress(self, states: u64, episode: u32) -> (u64, u64) {
+        match self {
+            CollectTarget::States(n) => (states, n),
+            CollectTarget::Episodes { first, count } => (u64::from(episode.saturating_sub(first)), u64::from(count)),
+        }
+    }
 }
 
 /// What a collection run did.
@@ -83,7 +120,8 @@ pub struct CollectSummary {
     pub wall_s: f64,
 }
 
-/// Called after each committed state: `(states in the collection, target)`.
+/// Called after each committed state and each finished episode: `(done, total)` in the
+/// target's unit (states, or episodes of the range).
 pub type Progress<'a> = &'a mut dyn FnMut(u64, u64);
 
 /// Collects (see the module docs).
@@ -113,13 +151,14 @@ pub fn collect(cfg: &CollectConfig, progress: Progress<'_>) -> Result<CollectSum
 
     let states_before = store.collection_states(collection).map_err(prefs_err)?;
     let mut states = states_before;
-    let mut episode = store.last_episode(collection).map_err(prefs_err)?.unwrap_or(0);
+    let range = cfg.target.episodes();
+    let mut episode = store.last_episode(collection, range.clone()).map_err(prefs_err)?.unwrap_or(range.start);
     let (mut episodes, mut fast_forwarded) = (0u32, 0u64);
     let mut before = Heightmap::new(size);
     let mut after = Heightmap::new(size);
     let mut scored: Vec<ScoredAction> = Vec::with_capacity(CANDIDATES);
     let rule = ExplorationRule::default();
-    'episodes: while states < cfg.states {
+    'episodes: while !cfg.target.reached(states, episode) {
         env.reset(episode_seed(cfg.seed, episode))?;
         episodes += 1;
         let mut step = 0u32;
@@ -128,7 +167,7 @@ pub fn collect(cfg: &CollectConfig, progress: Progress<'_>) -> Result<CollectSum
         // state's observation; a fast-forwarded state rendered nothing after its grasp.
         let mut next_observed = false;
         while !over {
-            if states >= cfg.states {
+            if matches!(cfg.target, CollectTarget::States(n) if states >= n) {
                 break 'episodes;
             }
             if next_observed {
@@ -179,11 +218,14 @@ pub fn collect(cfg: &CollectConfig, progress: Progress<'_>) -> Result<CollectSum
                 store.insert_state(&state).map_err(prefs_err)?;
                 states += 1;
                 next_observed = true;
-                progress(states, cfg.states);
+                let (done, total) = cfg.target.progress(states, episode);
+                progress(done, total);
             }
             step += 1;
         }
         episode += 1;
+        let (done, total) = cfg.target.progress(states, episode);
+        progress(done, total);
     }
     Ok(CollectSummary {
         collection,

@@ -1,4 +1,4 @@
-//! `hpsg-train collect`, `label-oracle` and `prefs export`: the preference dataset's
+//! `hpsg-train collect`, `label-oracle` and `prefs export|merge|sample`: the preference dataset's
 //! commands (the binary's side: arguments, progress, printing).
 
 use std::path::PathBuf;
@@ -6,15 +6,17 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use hpsg_prefs::export::{ExportOptions, export};
+use hpsg_prefs::merge::merge_into;
 use hpsg_prefs::oracle::{OracleConfig, OracleNoise};
 use hpsg_prefs::oracle_pass::label_unlabelled;
 use hpsg_prefs::sample::{spread, write_sample};
 use hpsg_prefs::{LabelerName, PrefStore};
-use hpsg_train::collect::{CollectConfig, collect};
+use hpsg_train::collect::{CollectConfig, CollectTarget, collect};
 use hpsg_train::env::EpisodeRules;
 
 /// Arguments of `hpsg-train collect`.
 #[derive(clap::Args, Debug)]
+#[command(group(clap::ArgGroup::new("target").required(true).args(["states", "episodes"])))]
 pub struct CollectArgs {
     /// The pre-trained policy (.onnx) that proposes the candidates.
     #[arg(long)]
@@ -23,7 +25,14 @@ pub struct CollectArgs {
     scenario: String,
     /// States in the collection when done (a resumed run adds the missing ones).
     #[arg(long)]
-    states: u64,
+    states: Option<u64>,
+    /// Or: every state of this many episodes, from --first-episode on, each played to its
+    /// end (one shard of a collection; merge the shards with `prefs merge`).
+    #[arg(long)]
+    episodes: Option<u32>,
+    /// The first episode of --episodes.
+    #[arg(long, default_value_t = 0, requires = "episodes")]
+    first_episode: u32,
     /// The preference database (created if missing; pictures go beside it).
     #[arg(long)]
     db: PathBuf,
@@ -53,6 +62,18 @@ pub enum PrefsCommand {
         #[arg(long = "labeler")]
         labelers: Vec<String>,
     },
+    /// Merge databases (e.g. the shards of a collection) into one, by state key
+    /// (collection spec, episode, step): new states get new ids, states already there
+    /// must be the same and are left alone, a conflict stops that source's merge with
+    /// nothing of it committed. Labels and pictures come along.
+    Merge {
+        /// The database to merge into (created if missing).
+        #[arg(long)]
+        into: PathBuf,
+        /// The databases to merge, in order.
+        #[arg(required = true)]
+        from: Vec<PathBuf>,
+    },
     /// Copy some states (spread evenly over the database), with their labels and pictures,
     /// into a new small database: for tests and for sharing an example.
     Sample {
@@ -72,15 +93,25 @@ pub fn run_collect(a: CollectArgs) -> Result<()> {
         model: a.model,
         scenario: a.scenario,
         calibration: a.calibration,
-        states: a.states,
+        target: match (a.states, a.episodes) {
+            (_, Some(count)) => CollectTarget::Episodes { first: a.first_episode, count },
+            (Some(n), None) => CollectTarget::States(n),
+            (None, None) => anyhow::bail!("--states or --episodes"),
+        },
         db: a.db,
         seed: a.seed,
         rules: EpisodeRules::default(),
     };
-    let bar = indicatif::ProgressBar::new(cfg.states);
+    let (total, unit) = match cfg.target {
+        CollectTarget::States(n) => (n, "states"),
+        CollectTarget::Episodes { count, .. } => (u64::from(count), "episodes"),
+    };
+    let bar = indicatif::ProgressBar::new(total);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} states  {elapsed_precise} (eta {eta})")
-            .context("progress bar template")?,
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{bar:40}} {{pos}}/{{len}} {unit}  {{elapsed_precise}} (eta {{eta}})"
+        ))
+        .context("progress bar template")?,
     );
     let summary = collect(&cfg, &mut |done, target| {
         bar.set_length(target);
@@ -140,6 +171,24 @@ pub fn run_prefs(command: PrefsCommand) -> Result<()> {
                 m.val.pairs,
                 m.sha256
             );
+        }
+        PrefsCommand::Merge { into, from } => {
+            let mut target = PrefStore::create(&into)?;
+            for path in &from {
+                let m = merge_into(&mut target, &PrefStore::open(path)?)?;
+                println!(
+                    "{}: {} states: {} added, {} already there; {} labels added, {} already there; {} pictures",
+                    path.display(),
+                    m.states,
+                    m.added,
+                    m.present,
+                    m.labels_added,
+                    m.labels_present,
+                    m.picture_files
+                );
+            }
+            let p = target.progress()?;
+            println!("{}: {} states, {} labelled", into.display(), p.states, p.labelled);
         }
         PrefsCommand::Sample { db, out, states } => {
             let store = PrefStore::open(&db)?;

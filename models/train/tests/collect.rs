@@ -1,6 +1,7 @@
 //! The preference pipeline in the twin, end to end through the binary: `collect` a few
 //! states with the shipped policy, `kill -9` a second collection mid-run and resume it to
-//! the same rows, `label-oracle`, and `prefs export` with C(4,2) x rankings x 2 pairs.
+//! the same rows, `label-oracle`, and `prefs export` with C(4,2) x rankings x 2 pairs; and
+//! a collection as two shards of episodes, merged by `prefs merge`, equal to one run.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -133,4 +134,61 @@ fn collect_resume_after_kill_label_and_export() {
         labels.iter().filter(|l| matches!(l.verdict, Verdict::Ranked(r) if r.strict_pairs().count() == 6)).count()
             as u64;
     assert!(manifest.pairs_total >= strict_rankings * 6 * 2);
+}
+
+fn shard_cmd(db: &Path, first: u32, episodes: u32) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_hpsg-train"));
+    c.current_dir(repo()).args(["collect", "--model", "models/shipped/hpsg-binary-blocks10.onnx", "--seed", "5"]);
+    c.args(["--scenario", "blocks2", "--first-episode", &first.to_string(), "--episodes", &episodes.to_string()]);
+    c.arg("--db").arg(db);
+    c
+}
+
+/// The rows with the pictures' bytes: what a merge must reproduce.
+fn rows_and_pictures(db: &Path) -> Vec<((u32, u32, u64, String), Vec<Vec<u8>>)> {
+    let store = PrefStore::open(db).unwrap();
+    let pictures = store
+        .state_ids()
+        .unwrap()
+        .into_iter()
+        .map(|id| {
+            let dir = store.state_picture_dir(id).unwrap();
+            let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+            files.sort();
+            files.iter().map(|f| std::fs::read(f).unwrap()).collect()
+        })
+        .collect::<Vec<_>>();
+    rows(db).into_iter().zip(pictures).collect()
+}
+
+#[test]
+fn shards_of_episodes_merged_equal_one_collection_of_those_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let whole = dir.path().join("whole.sqlite");
+    let text = run(shard_cmd(&whole, 0, 3));
+    assert!(text.contains("over 3 episodes"), "{text}");
+    // Two shards, merged in the other order (the merged state ids are not the whole's).
+    let (a, b) = (dir.path().join("a/prefs.sqlite"), dir.path().join("b/prefs.sqlite"));
+    run(shard_cmd(&a, 0, 1));
+    run(shard_cmd(&b, 1, 2));
+    let merged = dir.path().join("merged.sqlite");
+    let text = run({
+        let mut c = Command::new(env!("CARGO_BIN_EXE_hpsg-train"));
+        c.args(["prefs", "merge", "--into"]).arg(&merged).arg(&b).arg(&a);
+        c
+    });
+    assert!(text.contains("0 already there"), "{text}");
+    let mut got = rows_and_pictures(&merged);
+    got.sort_by_key(|(r, _)| (r.0, r.1));
+    let want = rows_and_pictures(&whole);
+    assert!(want.len() >= 3, "{} states", want.len());
+    assert_eq!(got, want, "the same states and pictures, nothing lost or twice");
+    // A shard merged again adds nothing.
+    let text = run({
+        let mut c = Command::new(env!("CARGO_BIN_EXE_hpsg-train"));
+        c.args(["prefs", "merge", "--into"]).arg(&merged).arg(&a);
+        c
+    });
+    assert!(text.contains(" 0 added"), "{text}");
+    assert_eq!(PrefStore::open(&merged).unwrap().state_ids().unwrap().len(), want.len());
 }
