@@ -25,7 +25,8 @@ from pathlib import Path
 os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from hpsg_ray import cli, netns  # noqa: E402
+from hpsg_ray import cli  # noqa: E402
+from hpsg_ray.local import local_cluster  # noqa: E402
 
 
 def main() -> int:
@@ -42,8 +43,6 @@ def main() -> int:
     p.add_argument("sim_args", nargs=argparse.REMAINDER)
     a = p.parse_args()
     extra = [x for x in a.sim_args if x != "--"]
-    if "lo" in netns.interfaces() and len(netns.interfaces()) == 1:
-        netns.loopback_up()
     a.out.mkdir(parents=True, exist_ok=True)
     local_dir = a.out / "local"
     started = time.monotonic()
@@ -53,13 +52,7 @@ def main() -> int:
         check=True, capture_output=True,
     )
     local_s = time.monotonic() - started
-    from ray.cluster_utils import Cluster
-
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": a.cpus_per_node, "include_dashboard": False})
-    for _ in range(a.nodes - 1):
-        cluster.add_node(num_cpus=a.cpus_per_node)
-    cluster.wait_for_nodes()
-    try:
+    with local_cluster(a.nodes, a.cpus_per_node) as cluster:
         started = time.monotonic()
         rc = cli.main([
             "eval", "--address", cluster.address, "--hpsg", a.hpsg, "--model", a.model, "--scenario", a.scenario,
@@ -67,11 +60,6 @@ def main() -> int:
             "--cpus-per-shard", str(a.cpus_per_node), "--out", str(a.out / "ray"), "--", *extra,
         ])
         ray_s = time.monotonic() - started
-    finally:
-        import ray
-
-        ray.shutdown()
-        cluster.shutdown()
     if rc != 0:
         print(f"hpsg-ray eval exited {rc}", file=sys.stderr)
         return 1

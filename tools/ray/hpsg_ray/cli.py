@@ -3,9 +3,12 @@
     hpsg-ray eval --address ADDR --model M.onnx --scenario S --episodes N --seed S0 \\
                   --shard-size K --out DIR [--hpsg PATH] [--cpus-per-shard C] \\
                   [--max-tries T] [-- EXTRA hpsg sim ARGS]
+    hpsg-ray collect --address ADDR --model M.onnx --scenario S --episodes N \\
+                  [--first-episode E0] --seed S --shard-size K --out DIR \\
+                  [--hpsg-train PATH] [--calibration C] [--cpus-per-shard C] [--max-tries T]
 
 Exit status: 0 merged; 1 a shard failed on every try (finished shards kept; run again to
-resume); 2 bad arguments or a refused cluster (a node's hpsg differs).
+resume); 2 bad arguments or a refused cluster (a node's binaries differ).
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ import time
 from pathlib import Path
 
 from . import executor
-from .shards import split
+from .jobs import PREFS_DB, collect_job, eval_job
+from .shards import split, split_episodes
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -36,15 +40,49 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--cpus-per-shard", type=float, default=2.0, help="Ray CPUs reserved per shard (controller + twin: 2)")
     e.add_argument("--max-tries", type=int, default=3, help="tries per shard before the evaluation fails")
     e.add_argument("sim_args", nargs=argparse.REMAINDER, help="after `--`: more `hpsg sim` arguments")
+    c = sub.add_parser("collect", help="a preference collection as shards of episodes, merged into one database")
+    c.add_argument("--address", required=True, help="Ray cluster address (HOST:PORT of the head, or 'auto')")
+    c.add_argument("--model", required=True, type=Path, help="ONNX policy; the same path on every node")
+    c.add_argument("--scenario", default="blocks10", help="hpsg-train collect --scenario (default blocks10)")
+    c.add_argument("--episodes", required=True, type=int, help="episodes to collect, each played to its end")
+    c.add_argument("--first-episode", type=int, default=0, help="index of the first episode (default 0)")
+    c.add_argument("--seed", required=True, type=int, help="the collection's seed (episodes are seeded by it and their index)")
+    c.add_argument("--shard-size", required=True, type=int, help="episodes per shard")
+    c.add_argument("--out", required=True, type=Path, help="folder: OUT/prefs.sqlite (+ .pictures), OUT/shards/")
+    c.add_argument("--hpsg-train", default=None, help="hpsg-train binary, the same path on every node (default: on PATH)")
+    c.add_argument("--calibration", type=Path, default=Path("calib/cells/sim.toml"), help="the sim cell's calibration")
+    c.add_argument("--cpus-per-shard", type=float, default=1.0, help="Ray CPUs reserved per shard (one process: 1)")
+    c.add_argument("--max-tries", type=int, default=3, help="tries per shard before the collection fails")
     return p
 
 
+def _binary(given: str | None, name: str) -> str | None:
+    found = given or shutil.which(name)
+    return str(Path(found).resolve()) if found else None
+
+
+def _twin_beside(hpsg: str) -> str | None:
+    """The hpsg-twin that ``hpsg sim`` starts: beside it, or one folder up (controller/src/cli/sim.rs)."""
+    for candidate in (Path(hpsg).parent / "hpsg-twin", Path(hpsg).parent.parent / "hpsg-twin"):
+        if candidate.is_file():
+            return str(candidate)
+    return None
+
+
+def _connect_and_check(address: str, binaries: list[tuple[str, bool]]) -> tuple[list[dict], dict] | None:
+    executor.connect(address)
+    try:
+        return executor.check_nodes(binaries)
+    except executor.NodeRefused as e:
+        executor.eprint(f"error: {e}")
+        return None
+
+
 def _eval(a: argparse.Namespace) -> int:
-    hpsg = a.hpsg or shutil.which("hpsg")
+    hpsg = _binary(a.hpsg, "hpsg")
     if not hpsg:
         executor.eprint("error: no hpsg on PATH; pass --hpsg /shared/path/to/hpsg")
         return 2
-    hpsg = str(Path(hpsg).resolve())
     model = a.model.resolve()
     if not model.is_file():
         executor.eprint(f"error: --model {model}: no such file (it must exist at this path on every node)")
@@ -68,17 +106,18 @@ def _eval(a: argparse.Namespace) -> int:
     elif "--no-pictures" not in extra:
         sim_args.append("--no-pictures")  # pictures would stay on the workers; reports travel
     a.out.mkdir(parents=True, exist_ok=True)
-    version = executor.binary_version(hpsg)
-    executor.connect(a.address)
-    try:
-        nodes = executor.check_nodes(hpsg, version)
-    except executor.NodeRefused as e:
-        executor.eprint(f"error: {e}")
+    # hpsg sim starts the twin from its own folder: a node with another twin would differ.
+    twin = _twin_beside(hpsg)
+    checked = _connect_and_check(a.address, [(hpsg, True)] + ([(twin, False)] if twin else []))
+    if checked is None:
         return 2
+    nodes, identities = checked
+    version = identities[hpsg]["version"]
     print(f"[hpsg-ray] {len(nodes)} node(s) run {version}; {len(shards)} shard(s) of up to {a.shard_size} episodes", flush=True)
     started = time.monotonic()
     try:
-        stats = executor.run_shards(hpsg, sim_args, shards, a.out, a.cpus_per_shard, a.max_tries)
+        jobs = [eval_job(hpsg, sim_args, shard) for shard in shards]
+        stats = executor.run_shards(jobs, a.out, a.cpus_per_shard, a.max_tries)
     except executor.ShardFailed as e:
         executor.eprint(f"error: {e}")
         return 1
@@ -87,6 +126,7 @@ def _eval(a: argparse.Namespace) -> int:
         "format": "hpsg-ray-eval",
         "version": 1,
         "hpsg": version,
+        "binaries": identities,
         "model": str(model),
         "scenario": a.scenario,
         "episodes": a.episodes,
@@ -98,7 +138,66 @@ def _eval(a: argparse.Namespace) -> int:
         **stats,
     }
     (a.out / "ray.json").write_text(json.dumps(plan, indent=2) + "\n")
-    print(executor.merge(hpsg, a.out, shards), flush=True)
+    dirs = [str(a.out / "shards" / s.name) for s in shards]
+    print(executor.run_checked([hpsg, "report", "merge", "--out", str(a.out), *dirs], "hpsg report merge"), flush=True)
+    print(f"[hpsg-ray] {a.episodes} episodes in {wall_s:.1f} s on {len(nodes)} node(s), {stats['retries']} retried tries", flush=True)
+    return 0
+
+
+def _collect(a: argparse.Namespace) -> int:
+    train = _binary(a.hpsg_train, "hpsg-train")
+    if not train:
+        executor.eprint("error: no hpsg-train on PATH; pass --hpsg-train /shared/path/to/hpsg-train")
+        return 2
+    model, calibration = a.model.resolve(), a.calibration.resolve()
+    for flag, path in (("--model", model), ("--calibration", calibration)):
+        if not path.is_file():
+            executor.eprint(f"error: {flag} {path}: no such file (it must exist at this path on every node)")
+            return 2
+    try:
+        ranges = split_episodes(a.episodes, a.first_episode, a.shard_size)
+    except ValueError as e:
+        executor.eprint(f"error: {e}")
+        return 2
+    if a.max_tries < 1:
+        executor.eprint("error: --max-tries must be at least 1")
+        return 2
+    collect_args = [
+        "--model", str(model), "--scenario", a.scenario, "--seed", str(a.seed), "--calibration", str(calibration),
+    ]
+    a.out.mkdir(parents=True, exist_ok=True)
+    checked = _connect_and_check(a.address, [(train, True)])
+    if checked is None:
+        return 2
+    nodes, identities = checked
+    print(f"[hpsg-ray] {len(nodes)} node(s) run {identities[train]['version']}; {len(ranges)} shard(s) of up to {a.shard_size} episodes", flush=True)
+    started = time.monotonic()
+    try:
+        jobs = [collect_job(train, collect_args, r) for r in ranges]
+        stats = executor.run_shards(jobs, a.out, a.cpus_per_shard, a.max_tries)
+    except executor.ShardFailed as e:
+        executor.eprint(f"error: {e}")
+        return 1
+    wall_s = time.monotonic() - started
+    plan = {
+        "format": "hpsg-ray-collect",
+        "version": 1,
+        "binaries": identities,
+        "model": str(model),
+        "scenario": a.scenario,
+        "seed": a.seed,
+        "first_episode": a.first_episode,
+        "episodes": a.episodes,
+        "shard_size": a.shard_size,
+        "collect_args": collect_args,
+        "nodes": nodes,
+        "wall_s": wall_s,
+        **stats,
+    }
+    (a.out / "ray.json").write_text(json.dumps(plan, indent=2) + "\n")
+    dbs = [str(a.out / "shards" / r.name / PREFS_DB) for r in ranges]
+    merged = a.out / PREFS_DB
+    print(executor.run_checked([train, "prefs", "merge", "--into", str(merged), *dbs], "hpsg-train prefs merge"), flush=True)
     print(f"[hpsg-ray] {a.episodes} episodes in {wall_s:.1f} s on {len(nodes)} node(s), {stats['retries']} retried tries", flush=True)
     return 0
 
@@ -107,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     if a.command == "eval":
         return _eval(a)
+    if a.command == "collect":
+        return _collect(a)
     return 2
 
 

@@ -1,18 +1,22 @@
-"""Shards as Ray tasks: the node version check, the retries, the merge.
+"""Shards as Ray tasks: the node check, the retries, the files that come back.
 
-Each try of a shard is one Ray task that runs ``hpsg sim`` in a temporary folder on its
-node and returns the ``report.json`` bytes (workers need not share a file system with the
-driver; the binary and the model must be at the same path on every node, see README). Ray
-itself never retries a task (``max_retries=0``): the driver does, so that every try is
-recorded. A try fails when ``hpsg sim`` exits non-zero (a crash, a kill, a fault that
-stopped the run; exit 2, arguments hpsg refuses, is not retried), when its report lacks some of the shard's episodes, or when Ray loses the
-task (its worker or node died). Only a successful try's report is written, once, under
-``OUT/shards/<name>/``; a shard folder already there from an earlier invocation is reused,
-so an interrupted evaluation resumes.
+A shard is a `jobs.Job`: a command (``hpsg sim`` for an evaluation, ``hpsg-train collect``
+for a collection) that one Ray task runs in a fresh temporary folder on its node. The task
+returns the files the job names as one tar archive in memory, so workers need not share a
+file system with the driver; the binaries and the model must be at the same path on every
+node (see README). Ray itself never retries a task (``max_retries=0``): the driver does, so
+that every try is recorded. A try fails when its command exits non-zero (exit 2, arguments
+the binary refuses, is not retried), when Ray loses the task (its worker or node died), or
+when the job's check of what came back fails (a report lacking some of the shard's seeds,
+a database lacking some of its episodes). Only a successful try's files are written, once,
+under ``OUT/shards/<name>/`` with its ``shard.json``; a shard folder already there from an
+earlier invocation is reused, so an interrupted run resumes.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 import re
@@ -21,6 +25,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -29,12 +34,11 @@ from pathlib import Path
 import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-from .shards import Shard
+from .jobs import Job
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
-REPORT = "report.json"
 SHARD_LOG = "shard.json"  # controller/src/report/merge.rs: SHARD_LOG_FILE
-USAGE_ERROR = 2  # hpsg's exit status for arguments it refuses (clap)
+USAGE_ERROR = 2  # the binaries' exit status for arguments they refuse (clap)
 
 
 class NodeRefused(RuntimeError):
@@ -45,46 +49,68 @@ class ShardFailed(RuntimeError):
     """A shard failed on every try."""
 
 
-def binary_version(hpsg: str) -> str:
-    """The first line of ``hpsg --version``."""
-    out = subprocess.run([hpsg, "--version"], capture_output=True, text=True, timeout=60)
+def binary_version(binary: str) -> str:
+    """The first line of ``BINARY --version``."""
+    out = subprocess.run([binary, "--version"], capture_output=True, text=True, timeout=60)
     if out.returncode != 0:
-        raise RuntimeError(f"{hpsg} --version exited {out.returncode}: {out.stderr.strip()}")
+        raise RuntimeError(f"{binary} --version exited {out.returncode}: {out.stderr.strip()}")
     return out.stdout.strip().splitlines()[0]
 
 
+def identity(binary: str, versioned: bool) -> dict:
+    """What says two copies of a binary are the same build: its ``--version`` (when it has
+    one) and the SHA-256 of its file."""
+    digest = hashlib.sha256(Path(binary).read_bytes()).hexdigest()
+    return {"version": binary_version(binary) if versioned else None, "sha256": digest}
+
+
 @ray.remote(num_cpus=0, max_retries=0)
-def _node_version(hpsg: str) -> dict:
-    try:
-        version, error = binary_version(hpsg), None
-    except (OSError, RuntimeError, subprocess.TimeoutExpired) as e:
-        version, error = None, str(e)
-    return {"host": socket.gethostname(), "version": version, "error": error}
+def _node_identities(binaries: list[tuple[str, bool]]) -> dict:
+    found = {}
+    for path, versioned in binaries:
+        try:
+            found[path] = identity(path, versioned)
+        except (OSError, RuntimeError, subprocess.TimeoutExpired) as e:
+            found[path] = {"error": str(e)}
+    return {"host": socket.gethostname(), "binaries": found}
 
 
-def check_nodes(hpsg: str, expected: str) -> list[dict]:
-    """Ask every alive node for ``hpsg --version``; raise `NodeRefused` unless all say ``expected``."""
+def _difference(path: str, want: dict, got: dict) -> str | None:
+    if "error" in got:
+        return f"no usable {path}: {got['error']}"
+    if want["version"] is not None and got["version"] != want["version"]:
+        return f"{path} --version says {got['version']!r}"
+    if got["sha256"] != want["sha256"]:
+        return f"{path} is another file (sha256 {got['sha256'][:12]}, the driver's {want['sha256'][:12]})"
+    return None
+
+
+def check_nodes(binaries: list[tuple[str, bool]]) -> tuple[list[dict], dict]:
+    """Every alive node's identity of each ``(path, has --version)`` binary; raises
+    `NodeRefused` unless all equal the driver's. Returns the nodes and the driver's identities."""
+    want = {path: identity(path, versioned) for path, versioned in binaries}
     nodes = [n for n in ray.nodes() if n.get("Alive")]
     refs = [
-        _node_version.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(hpsg)
+        _node_identities.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(
+            binaries
+        )
         for n in nodes
     ]
-    found = []
+    found, bad = [], []
     for node, answer in zip(nodes, ray.get(refs, timeout=300)):
         found.append({"node": node["NodeID"], "address": node.get("NodeManagerAddress"), **answer})
-    bad = [f for f in found if f["version"] != expected]
+        diffs = [d for p, _ in binaries if (d := _difference(p, want[p], answer["binaries"][p]))]
+        if diffs:
+            bad.append(f"  node {node['NodeID'][:12]} ({node.get('NodeManagerAddress')}): " + "; ".join(diffs))
     if bad:
-        lines = [
-            f"  node {b['node'][:12]} ({b['address']}): "
-            + (f"{hpsg} --version says {b['version']!r}" if b["version"] else f"no usable {hpsg}: {b['error']}")
-            for b in bad
-        ]
+        first = binaries[0][0]
+        said = want[first]["version"] or want[first]["sha256"][:12]
         raise NodeRefused(
-            f"refusing the cluster: the driver's hpsg is {expected!r}, and {len(bad)} of {len(found)} nodes differ:\n"
-            + "\n".join(lines)
+            f"refusing the cluster: the driver's {Path(first).name} is {said!r}, and {len(bad)} of {len(found)} nodes differ:\n"
+            + "\n".join(bad)
             + "\nput the same build at the same path on every node (see tools/ray/README.md)"
         )
-    return found
+    return found, want
 
 
 def _describe_exit(rc: int) -> str:
@@ -97,19 +123,25 @@ def _describe_exit(rc: int) -> str:
 
 
 @ray.remote(max_retries=0)
-def _run_shard(hpsg: str, args: list[str]) -> dict:
+def _run_shard(argv: list[str], outputs: tuple[str, ...]) -> dict:
     node = ray.get_runtime_context().get_node_id()
     tmp = tempfile.mkdtemp(prefix="hpsg-shard-")
     try:
         started = time.monotonic()
-        proc = subprocess.run([hpsg, "sim", *args, "--out", tmp], capture_output=True, text=True)
-        report_path = Path(tmp) / REPORT
-        report = report_path.read_bytes() if report_path.is_file() else None
+        proc = subprocess.run(argv, cwd=tmp, capture_output=True, text=True)
+        archive = None
+        if proc.returncode == 0:
+            buf = io.BytesIO()
+            with tarfile.open(fileobj=buf, mode="w") as tar:
+                for name in outputs:
+                    if (Path(tmp) / name).exists():
+                        tar.add(Path(tmp) / name, arcname=name)
+            archive = buf.getvalue()
         return {
             "node": node,
             "host": socket.gethostname(),
             "rc": proc.returncode,
-            "report": report,
+            "archive": archive,
             "wall_s": time.monotonic() - started,
             "stderr_tail": proc.stderr[-1500:],
         }
@@ -119,69 +151,60 @@ def _run_shard(hpsg: str, args: list[str]) -> dict:
 
 @dataclass
 class Try:
-    shard: Shard
+    job: Job
     number: int
     failures: list[str] = field(default_factory=list)
 
 
-def _verdict(shard: Shard, result: dict) -> str | None:
-    """Why a try's result is not the shard's outcome, or None when it is."""
-    where = f"on node {result['node'][:12]}"
-    if result["rc"] != 0:
-        lines = [ln for ln in _ANSI.sub("", result["stderr_tail"]).splitlines() if ln.strip()]
-        last = next((ln for ln in reversed(lines) if "error" in ln.lower()), lines[-1] if lines else "")
-        return f"hpsg sim {_describe_exit(result['rc'])} {where}; its last words: {last.strip()[:300]}"
-    if result["report"] is None:
-        return f"hpsg sim wrote no report {where}"
-    try:
-        seeds = [e["seed"] for e in json.loads(result["report"])["episodes"]]
-    except (ValueError, KeyError, TypeError) as e:
-        return f"unreadable report {where}: {e}"
-    want = list(range(shard.first_seed, shard.last_seed + 1))
-    if seeds != want:
-        return f"report {where} has seeds {seeds}, the shard is {want}"
-    return None
+def _failed_run(job: Job, result: dict) -> str | None:
+    """Why a try's command failed, or None when it exited 0."""
+    if result["rc"] == 0:
+        return None
+    lines = [ln for ln in _ANSI.sub("", result["stderr_tail"]).splitlines() if ln.strip()]
+    last = next((ln for ln in reversed(lines) if "error" in ln.lower()), lines[-1] if lines else "")
+    command = " ".join(Path(job.argv[0]).name.split() + job.argv[1:2])
+    return f"{command} {_describe_exit(result['rc'])} on node {result['node'][:12]}; its last words: {last.strip()[:300]}"
 
 
-def _write_shard(out: Path, t: Try, result: dict) -> None:
-    """The shard's folder, complete or absent: written beside and renamed into place."""
-    final = out / "shards" / t.shard.name
-    tmp = out / "shards" / f".{t.shard.name}.tmp"
+def _accept(out: Path, t: Try, result: dict) -> str | None:
+    """Unpacks a try's files beside the shard's folder and checks them; renames them into
+    place (complete or absent) with ``shard.json`` and returns None, or returns why not."""
+    final = out / "shards" / t.job.name
+    tmp = out / "shards" / f".{t.job.name}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    (tmp / REPORT).write_bytes(result["report"])
+    with tarfile.open(fileobj=io.BytesIO(result["archive"]), mode="r") as tar:
+        # The "data" filter (no absolute paths, links out, devices) where this Python has it.
+        tar.extractall(tmp, **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
+    why = t.job.check(tmp)
+    if why is not None:
+        shutil.rmtree(tmp, ignore_errors=True)
+        return f"{why} (on node {result['node'][:12]})"
     log = {"tries": t.number, "node": f"{result['node']} ({result['host']})", "failures": t.failures}
     (tmp / SHARD_LOG).write_text(json.dumps(log, indent=2) + "\n")
     os.replace(tmp, final)
+    return None
 
 
-def _done(out: Path, shard: Shard) -> bool:
-    d = out / "shards" / shard.name
-    return (d / REPORT).is_file() and (d / SHARD_LOG).is_file()
+def _done(out: Path, job: Job) -> bool:
+    d = out / "shards" / job.name
+    return (d / SHARD_LOG).is_file() and all((d / o).exists() for o in job.outputs[:1])
 
 
-def run_shards(
-    hpsg: str,
-    sim_args: list[str],
-    shards: list[Shard],
-    out: Path,
-    cpus_per_shard: float,
-    max_tries: int,
-    log=print,
-) -> dict:
-    """Run every shard not already in ``out/shards`` until it succeeds or has failed ``max_tries`` times."""
+def run_shards(jobs: list[Job], out: Path, cpus_per_shard: float, max_tries: int, log=print) -> dict:
+    """Run every job not already in ``out/shards`` until it succeeds or has failed ``max_tries`` times."""
     task = _run_shard.options(num_cpus=cpus_per_shard)
-    todo = [s for s in shards if not _done(out, s)]
-    reused = len(shards) - len(todo)
+    todo = [j for j in jobs if not _done(out, j)]
+    reused = len(jobs) - len(todo)
     if reused:
         log(f"[hpsg-ray] reusing {reused} finished shard(s) in {out / 'shards'}")
     pending: dict = {}
 
     def submit(t: Try) -> None:
-        pending[task.remote(hpsg, [*sim_args, *t.shard.sim_args()])] = t
+        pending[task.remote(t.job.argv, t.job.outputs)] = t
 
-    for s in todo:
-        submit(Try(s, 1))
+    for j in todo:
+        submit(Try(j, 1))
     retries = 0
     given_up: list[Try] = []
     while pending:
@@ -189,36 +212,34 @@ def run_shards(
         t = pending.pop(ready[0])
         try:
             result = ray.get(ready[0])
-            why = _verdict(t.shard, result)
+            why = _failed_run(t.job, result) or _accept(out, t, result)
         except ray.exceptions.RayError as e:  # worker or node lost, task cancelled
             result, why = None, f"lost by Ray: {type(e).__name__}: {str(e).splitlines()[0][:300]}"
         if why is None:
-            _write_shard(out, t, result)
-            log(f"[hpsg-ray] {t.shard.name} done on {result['host']} (try {t.number}, {result['wall_s']:.0f} s)")
+            log(f"[hpsg-ray] {t.job.name} done on {result['host']} (try {t.number}, {result['wall_s']:.0f} s)")
             continue
         t.failures.append(why)
-        log(f"[hpsg-ray] {t.shard.name} try {t.number} failed: {why}")
+        log(f"[hpsg-ray] {t.job.name} try {t.number} failed: {why}")
         if result is not None and result["rc"] == USAGE_ERROR:
-            given_up.append(t)  # hpsg refused its arguments: another try would too
+            given_up.append(t)  # the binary refused its arguments: another try would too
         elif t.number < max_tries:
             retries += 1
-            submit(Try(t.shard, t.number + 1, t.failures))
+            submit(Try(t.job, t.number + 1, t.failures))
         else:
             given_up.append(t)
     if given_up:
         raise ShardFailed(
-            "; ".join(f"{t.shard.name} failed {len(t.failures)} tries: {t.failures[-1]}" for t in given_up)
+            "; ".join(f"{t.job.name} failed {len(t.failures)} tries: {t.failures[-1]}" for t in given_up)
             + f" (finished shards are kept in {out / 'shards'}; run the same command again to retry the rest)"
         )
-    return {"shards": len(shards), "reused": reused, "retries": retries}
+    return {"shards": len(jobs), "reused": reused, "retries": retries}
 
 
-def merge(hpsg: str, out: Path, shards: list[Shard]) -> str:
-    """``hpsg report merge`` of the shards into ``out``; returns its summary line."""
-    dirs = [str(out / "shards" / s.name) for s in shards]
-    proc = subprocess.run([hpsg, "report", "merge", "--out", str(out), *dirs], capture_output=True, text=True)
+def run_checked(argv: list[str], what: str) -> str:
+    """Runs a local step (a merge); its stdout, or RuntimeError with its stderr."""
+    proc = subprocess.run(argv, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise RuntimeError(f"hpsg report merge failed: {proc.stderr.strip()}")
+        raise RuntimeError(f"{what} failed: {proc.stderr.strip()}")
     return proc.stdout.strip()
 
 

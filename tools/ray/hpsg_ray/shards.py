@@ -1,4 +1,10 @@
-"""The seeded split of an evaluation into shards (pure; no Ray)."""
+"""How a run is cut into shards (pure; no Ray).
+
+An evaluation is cut by seed: episode ``i`` of an evaluation from seed ``S0`` always has
+seed ``S0 + i``. A collection is cut by episode index: its episodes are seeded by
+``(collection seed, episode)``. Either way a shard's episodes are the same whatever the
+shard size, so any split reproduces the single run.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +13,7 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Shard:
-    """Episodes ``first_seed .. first_seed + episodes - 1`` of an evaluation."""
+    """Evaluation episodes with seeds ``first_seed .. first_seed + episodes - 1``."""
 
     first_seed: int
     episodes: int
@@ -25,20 +31,40 @@ class Shard:
         return ["--episodes", str(self.episodes), "--seed", str(self.first_seed)]
 
 
-def split(episodes: int, first_seed: int, shard_size: int) -> list[Shard]:
-    """Consecutive shards of ``shard_size`` episodes (the last may be shorter).
+@dataclass(frozen=True)
+class EpisodeRange:
+    """Collection episodes ``first .. first + count - 1`` (indices, not seeds)."""
 
-    Episode ``i`` of the evaluation always has seed ``first_seed + i``, whatever the shard
-    size: a run's episodes are functions of their seeds, so any split reproduces the single
-    run.
-    """
-    if episodes < 1:
-        raise ValueError(f"--episodes must be at least 1, got {episodes}")
-    if shard_size < 1:
-        raise ValueError(f"--shard-size must be at least 1, got {shard_size}")
-    if first_seed < 0:
-        raise ValueError(f"--seed must be non-negative, got {first_seed}")
-    return [
-        Shard(first_seed + start, min(shard_size, episodes - start))
-        for start in range(0, episodes, shard_size)
-    ]
+    first: int
+    count: int
+
+    @property
+    def last(self) -> int:
+        return self.first + self.count - 1
+
+    @property
+    def name(self) -> str:
+        return f"episodes-{self.first}-{self.last}"
+
+    def collect_args(self) -> list[str]:
+        return ["--first-episode", str(self.first), "--episodes", str(self.count)]
+
+
+def _ranges(total: int, start: int, size: int, what: str) -> list[tuple[int, int]]:
+    if total < 1:
+        raise ValueError(f"--episodes must be at least 1, got {total}")
+    if size < 1:
+        raise ValueError(f"--shard-size must be at least 1, got {size}")
+    if start < 0:
+        raise ValueError(f"{what} must be non-negative, got {start}")
+    return [(start + k, min(size, total - k)) for k in range(0, total, size)]
+
+
+def split(episodes: int, first_seed: int, shard_size: int) -> list[Shard]:
+    """An evaluation's consecutive shards of ``shard_size`` episodes (the last may be shorter)."""
+    return [Shard(s, n) for s, n in _ranges(episodes, first_seed, shard_size, "--seed")]
+
+
+def split_episodes(episodes: int, first_episode: int, shard_size: int) -> list[EpisodeRange]:
+    """A collection's consecutive shards of ``shard_size`` episodes (the last may be shorter)."""
+    return [EpisodeRange(s, n) for s, n in _ranges(episodes, first_episode, shard_size, "--first-episode")]

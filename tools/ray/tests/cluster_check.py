@@ -22,6 +22,7 @@ from pathlib import Path
 os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
 
 from hpsg_ray import cli, netns  # noqa: E402
+from hpsg_ray.local import alive_nodes, local_cluster  # noqa: E402
 
 
 def sim_processes(seed: int) -> list[int]:
@@ -85,18 +86,12 @@ def main() -> int:
     p.add_argument("--kill-seed", type=int, required=True)
     p.add_argument("sim_args", nargs=argparse.REMAINDER)
     a = p.parse_args()
-    netns.loopback_up()
     check = {"interfaces": netns.interfaces()}
-    from ray.cluster_utils import Cluster
-
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
-    cluster.add_node(num_cpus=1)
-    cluster.wait_for_nodes()
-    common = [
-        "eval", "--address", cluster.address, "--hpsg", a.hpsg, "--model", a.model,
-        "--episodes", str(a.episodes), "--seed", str(a.seed), "--shard-size", "1", "--cpus-per-shard", "1",
-    ]
-    try:
+    with local_cluster(nodes=2, cpus_per_node=1) as cluster:
+        common = [
+            "eval", "--address", cluster.address, "--hpsg", a.hpsg, "--model", a.model,
+            "--episodes", str(a.episodes), "--seed", str(a.seed), "--shard-size", "1", "--cpus-per-shard", "1",
+        ]
         check["split_rc"] = cli.main([*common, "--out", str(a.out / "split"), *a.sim_args])
         kill: dict = {}
         stop = threading.Event()
@@ -105,9 +100,7 @@ def main() -> int:
         check["killed_rc"] = cli.main([*common, "--out", str(a.out / "killed"), *a.sim_args])
         stop.set()
         check["kill"] = kill
-        import ray
-
-        check["nodes"] = len([n for n in ray.nodes() if n["Alive"]])
+        check["nodes"] = alive_nodes()
         # A third node whose hpsg answers another version: the driver refuses the cluster.
         cluster.add_node(num_cpus=1, env_vars={"HPSG_TEST_OTHER_BUILD": "1"})
         cluster.wait_for_nodes()
@@ -124,11 +117,6 @@ def main() -> int:
         with contextlib.redirect_stderr(err):
             check["refused_rc"] = cli.main(refused)
         check["refused_message"] = err.getvalue()
-    finally:
-        import ray
-
-        ray.shutdown()
-        cluster.shutdown()
     (a.out / "check.json").write_text(json.dumps(check, indent=2) + "\n")
     return 0
 
