@@ -78,6 +78,11 @@ impl<'a> EpisodeSet<'a> {
     pub fn new(scenario: &'a str, first_seed: u64, episodes: u64) -> Self {
         Self { scenario, max_attempts: None, first_seed, episodes }
     }
+
+    /// The `episodes` of this set from seed `first_seed` (a chunk of it).
+    pub fn part(&self, first_seed: u64, episodes: u64) -> Self {
+        Self { first_seed, episodes, ..*self }
+    }
 }
 
 /// The part of a controller run's `report.json` an evaluation reads (the controller's
@@ -112,6 +117,19 @@ pub fn default_hpsg_binary() -> Option<PathBuf> {
     candidate.is_file().then_some(candidate)
 }
 
+/// The `hpsg sim` options of an evaluation besides its model, scenario and seeds (the same
+/// here and on a Ray node).
+pub(crate) fn controller_options(max_attempts: Option<u32>) -> Vec<String> {
+    let mut args = Vec::new();
+    if let Some(n) = max_attempts {
+        args.extend(["--max-attempts".to_string(), n.to_string()]);
+    }
+    // A cluttered scene that stops the arm twice ends its episode (recorded as a fault),
+    // not the evaluation of hundreds.
+    args.extend(["--stop-scope".to_string(), "episode".to_string()]);
+    args
+}
+
 /// Runs `hpsg sim` with `model` over the episodes of `set`; the controller's report goes
 /// to `out/controller/`.
 pub fn eval_with_controller(
@@ -131,12 +149,7 @@ pub fn eval_with_controller(
         .args(["--episodes", &episodes.to_string(), "--seed", &first_seed.to_string(), "--scenario", scenario])
         .arg("--model")
         .arg(model);
-    if let Some(n) = max_attempts {
-        cmd.args(["--max-attempts", &n.to_string()]);
-    }
-    // A cluttered scene that stops the arm twice ends its episode (recorded as a fault),
-    // not the evaluation of hundreds.
-    cmd.args(["--stop-scope", "episode"]);
+    cmd.args(controller_options(max_attempts));
     cmd.arg("--out").arg(&report_dir);
     let shown = format!("{cmd:?}").replace('"', "");
     tracing::info!(command = %shown, "evaluating through the controller");
@@ -148,14 +161,27 @@ pub fn eval_with_controller(
             report_dir.display()
         )));
     }
-    let report_path = report_dir.join("report.json");
-    let text = std::fs::read_to_string(&report_path).map_err(|e| TrainError::io(&report_path, e))?;
+    read_controller_report(&report_dir.join("report.json"), model, set, started.elapsed().as_secs_f64(), shown)
+}
+
+/// The evaluation a controller run's `report.json` holds (the run of `model` over `set`,
+/// wherever it ran: here, or as a shard on a Ray node), with the run's wall time and
+/// command line.
+pub fn read_controller_report(
+    report_path: &Path,
+    model: &Path,
+    set: &EpisodeSet,
+    wall_s: f64,
+    command: String,
+) -> Result<ControllerEval, TrainError> {
+    let EpisodeSet { scenario, max_attempts, first_seed, .. } = *set;
+    let text = std::fs::read_to_string(report_path).map_err(|e| TrainError::io(report_path, e))?;
     let report: ReportFile = serde_json::from_str(&text)
-        .map_err(|e| TrainError::Parse { path: report_path.clone(), reason: e.to_string() })?;
+        .map_err(|e| TrainError::Parse { path: report_path.to_owned(), reason: e.to_string() })?;
     let s = report.summary;
     let rate = |k: &str, v: Option<f64>| {
         v.ok_or_else(|| TrainError::Parse {
-            path: report_path.clone(),
+            path: report_path.to_owned(),
             reason: format!("summary.{k} missing (was the run judged by ground truth?)"),
         })
     };
@@ -176,9 +202,9 @@ pub fn eval_with_controller(
         gripper_close_timeouts: s.gripper_close_timeouts,
         fallback_attempts: s.fallback_attempts,
         faults: s.faults,
-        wall_s: started.elapsed().as_secs_f64(),
-        command: shown,
-        report: report_path,
+        wall_s,
+        command,
+        report: report_path.to_owned(),
     })
 }
 

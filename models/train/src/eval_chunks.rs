@@ -5,6 +5,13 @@
 //! (a session's end, Ctrl-C, a crash) loses at most the chunk in progress. Episodes are
 //! seeded, so the chunks give exactly the episodes of one long run.
 //!
+//! **Where the chunks run** is the [`Executor`]'s choice: here, one `hpsg sim` after
+//! another, or on a Ray cluster, where one `hpsg-ray eval` call runs every chunk not yet
+//! done as a shard of the chunk's size (`tools/ray`: the shards are named like the chunks,
+//! `seeds-A-B`), in parallel, retried on failure; each shard's report then becomes its
+//! chunk's record here, exactly as a local chunk's would. A chunk already done is reused
+//! whichever executor ran it.
+//!
 //! **Merging** works on counts, never on averaged rates: successes, collisions and
 //! completed or cleared episodes are recovered from each chunk's rates and its attempts or
 //! episodes (exact: every rate is a count over an integer), summed, and divided again; the
@@ -14,11 +21,37 @@ use std::path::{Path, PathBuf};
 
 use crate::digest::file_sha256;
 use crate::error::TrainError;
-use crate::eval::{ControllerEval, EpisodeSet, eval_with_controller, write_eval};
+use crate::eval::{
+    ControllerEval, EpisodeSet, controller_options, eval_with_controller, read_controller_report, write_eval,
+};
+
+/// Where the controller runs of an evaluation happen.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Executor {
+    /// `hpsg` here, one chunk after another.
+    Local { hpsg: PathBuf },
+    /// The chunks not yet done as shards of one `hpsg-ray eval` call (`driver`) on the
+    /// cluster at `address`; `hpsg` is the controller's path on every node.
+    Ray { hpsg: PathBuf, driver: PathBuf, address: String, cpus_per_shard: f64 },
+}
+
+impl Executor {
+    /// The controller binary.
+    pub fn hpsg(&self) -> &Path {
+        match self {
+            Executor::Local { hpsg } | Executor::Ray { hpsg, .. } => hpsg,
+        }
+    }
+}
+
+/// The name of a chunk's folder (and of its shard on a Ray cluster).
+fn chunk_name(first: u64, n: u64) -> String {
+    format!("seeds-{first}-{}", first + n - 1)
+}
 
 /// The folder of a chunk.
 fn chunk_dir(out: &Path, first: u64, n: u64) -> PathBuf {
-    out.join("chunks").join(format!("seeds-{first}-{}", first + n - 1))
+    out.join("chunks").join(chunk_name(first, n))
 }
 
 /// The chunks of an evaluation in order: (first seed, episodes) of each.
@@ -28,7 +61,7 @@ fn chunks(episodes: u64, first_seed: u64, chunk: u64) -> impl Iterator<Item = (u
 
 /// Runs (or reuses) every chunk of `set` and returns the merged evaluation.
 pub fn eval_in_chunks(
-    hpsg: &Path,
+    executor: &Executor,
     model: &Path,
     set: &EpisodeSet,
     chunk: u64,
@@ -38,27 +71,34 @@ pub fn eval_in_chunks(
         return Err(TrainError::Config("an evaluation needs >= 1 episode and chunks of >= 1".into()));
     }
     let model_hash = file_sha256(model)?;
+    let todo: Vec<(u64, u64)> = chunks(set.episodes, set.first_seed, chunk)
+        .filter(|&(seed, n)| reusable(&chunk_dir(out, seed, n), &model_hash, &set.part(seed, n)).is_none())
+        .collect();
+    let done = set.episodes.div_ceil(chunk) - todo.len() as u64;
+    if done > 0 {
+        tracing::info!(chunks = done, "evaluation chunks reused");
+    }
+    match executor {
+        Executor::Local { hpsg } => {
+            for &(seed, n) in &todo {
+                let dir = chunk_dir(out, seed, n);
+                let _ = std::fs::remove_dir_all(&dir);
+                let e = eval_with_controller(hpsg, model, &set.part(seed, n), &dir)?;
+                write_chunk(&dir, &model_hash, &e)?;
+            }
+        }
+        ray @ Executor::Ray { .. } if !todo.is_empty() => {
+            ray_chunks(ray, model, &model_hash, set, chunk, &todo, out)?;
+        }
+        Executor::Ray { .. } => {}
+    }
     let mut parts = Vec::new();
     for (seed, n) in chunks(set.episodes, set.first_seed, chunk) {
         let dir = chunk_dir(out, seed, n);
-        let part = EpisodeSet { first_seed: seed, episodes: n, ..*set };
-        let e = match reusable(&dir, &model_hash, &part) {
-            Some(e) => {
-                tracing::info!(first_seed = seed, episodes = n, "evaluation chunk reused");
-                e
-            }
-            None => {
-                let _ = std::fs::remove_dir_all(&dir);
-                let e = eval_with_controller(hpsg, model, &part, &dir)?;
-                // The record names the model by hash, so a retrained model is evaluated again.
-                write_eval(&e, &dir)?;
-                let record = ChunkRecord { model_sha256: model_hash.clone(), eval: e.clone() };
-                std::fs::write(dir.join("eval.json"), serde_json::to_vec_pretty(&record).unwrap_or_default())
-                    .map_err(|err| TrainError::io(dir.join("eval.json"), err))?;
-                e
-            }
-        };
-        parts.push(e);
+        parts.push(
+            reusable(&dir, &model_hash, &set.part(seed, n))
+                .ok_or_else(|| TrainError::Env(format!("chunk {} has no record after its run", dir.display())))?,
+        );
     }
     let mut merged = merge(&parts)?;
     merged.model = model.display().to_string();
@@ -66,6 +106,78 @@ pub fn eval_in_chunks(
     merged.command =
         format!("{} chunks of <= {chunk} episodes: {}", parts.len(), parts.first().map_or("", |p| p.command.as_str()));
     Ok(merged)
+}
+
+/// A finished chunk's record: the evaluation (and its Markdown) and the hash of the model,
+/// so a retrained model is evaluated again.
+fn write_chunk(dir: &Path, model_hash: &str, e: &ControllerEval) -> Result<(), TrainError> {
+    write_eval(e, dir)?;
+    let record = ChunkRecord { model_sha256: model_hash.to_owned(), eval: e.clone() };
+    std::fs::write(dir.join("eval.json"), serde_json::to_vec_pretty(&record).unwrap_or_default())
+        .map_err(|err| TrainError::io(dir.join("eval.json"), err))
+}
+
+/// The chunks `todo` as shards of one `hpsg-ray eval` into `out/ray`; every shard that
+/// finished becomes its chunk's record (with its report under the chunk's `controller/`),
+/// also when others failed on every try (then this returns the driver's error, and the
+/// next call runs only those).
+fn ray_chunks(
+    ray: &Executor,
+    model: &Path,
+    model_hash: &str,
+    set: &EpisodeSet,
+    chunk: u64,
+    todo: &[(u64, u64)],
+    out: &Path,
+) -> Result<(), TrainError> {
+    let Executor::Ray { hpsg, driver, address, cpus_per_shard } = ray else {
+        return Err(TrainError::Config("a Ray evaluation without a Ray executor".into()));
+    };
+    let ray_out = out.join("ray");
+    let mut cmd = std::process::Command::new(driver);
+    cmd.args(["eval", "--address", address]).arg("--hpsg").arg(hpsg).arg("--model").arg(model);
+    cmd.args(["--cpus-per-shard", &cpus_per_shard.to_string()]);
+    cmd.args(["--scenario", set.scenario, "--episodes", &set.episodes.to_string()]);
+    cmd.args(["--seed", &set.first_seed.to_string(), "--shard-size", &chunk.to_string()]);
+    for &(seed, n) in todo {
+        cmd.args(["--only", &chunk_name(seed, n)]);
+    }
+    cmd.arg("--out").arg(&ray_out).arg("--").args(controller_options(set.max_attempts));
+    let shown = format!("{cmd:?}").replace('"', "");
+    tracing::info!(command = %shown, chunks = todo.len(), "evaluating on the Ray cluster");
+    let status = cmd.status().map_err(|e| TrainError::Env(format!("starting {}: {e}", driver.display())))?;
+    for &(seed, n) in todo {
+        let shard = ray_out.join("shards").join(chunk_name(seed, n));
+        let (report, log) = (shard.join("report.json"), shard.join("shard.json"));
+        if !(report.is_file() && log.is_file()) {
+            continue;
+        }
+        let wall_s = std::fs::read(&log)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<ShardLog>(&b).ok())
+            .map_or(f64::NAN, |l| l.wall_s);
+        let dir = chunk_dir(out, seed, n);
+        let _ = std::fs::remove_dir_all(&dir);
+        let controller = dir.join("controller");
+        std::fs::create_dir_all(&controller).map_err(|e| TrainError::io(&controller, e))?;
+        std::fs::copy(&report, controller.join("report.json")).map_err(|e| TrainError::io(&report, e))?;
+        std::fs::copy(&log, controller.join("shard.json")).map_err(|e| TrainError::io(&log, e))?;
+        let command = format!("{shown} (shard {})", chunk_name(seed, n));
+        let e = read_controller_report(&controller.join("report.json"), model, &set.part(seed, n), wall_s, command)?;
+        write_chunk(&dir, model_hash, &e)?;
+    }
+    if !status.success() {
+        return Err(TrainError::Env(format!(
+            "hpsg-ray eval failed ({status}); its log is above, finished shards were kept (run again to go on)"
+        )));
+    }
+    Ok(())
+}
+
+/// The part of a shard's `shard.json` a chunk keeps.
+#[derive(serde::Deserialize)]
+struct ShardLog {
+    wall_s: f64,
 }
 
 /// The evaluation of the chunks already done, from the first one on as long as they are
@@ -83,8 +195,7 @@ pub fn finished_prefix(
         return Ok(None);
     }
     for (seed, n) in chunks(set.episodes, set.first_seed, chunk) {
-        let part = EpisodeSet { first_seed: seed, episodes: n, ..*set };
-        match reusable(&chunk_dir(out, seed, n), &model_hash, &part) {
+        match reusable(&chunk_dir(out, seed, n), &model_hash, &set.part(seed, n)) {
             Some(e) => parts.push(e),
             None => break,
         }

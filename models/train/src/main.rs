@@ -17,6 +17,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 
+mod executor_cli;
 mod prefs_cli;
 mod stage3_cli;
 mod table2_cli;
@@ -143,12 +144,19 @@ enum Command {
         /// Scene seed of the first episode (episode k uses seed + k).
         #[arg(long, default_value_t = 1000)]
         seed: u64,
-        /// Output directory (eval.json, eval.md, controller/ with the full report).
+        /// The cell's attempt limit per episode, if not the cell file's.
+        #[arg(long)]
+        max_attempts: Option<u32>,
+        /// Run the episodes in resumable chunks of this many (`chunks/seeds-A-B/`; with
+        /// --executor ray, in parallel shards). Default: one run, its report in
+        /// `controller/` (locally), or one chunk (on Ray).
+        #[arg(long)]
+        chunk: Option<u64>,
+        /// Output directory (eval.json, eval.md, and the controller's reports).
         #[arg(long)]
         out: PathBuf,
-        /// The controller binary (default: `hpsg` next to this binary).
-        #[arg(long)]
-        hpsg: Option<PathBuf>,
+        #[command(flatten)]
+        executor: executor_cli::ExecutorArgs,
     },
     /// Collect preference states: the policy's argmax and 3 exploratory candidates per
     /// state, each executed from the same snapshot with the full-arm primitive, with
@@ -370,16 +378,22 @@ fn main() -> Result<()> {
                 export_checkpoint(&ck, &out)?;
             }
         }
-        Command::Eval { model, scenario, episodes, seed, out, hpsg } => {
-            let hpsg = hpsg.or_else(hpsg_train::eval::default_hpsg_binary).context(
-                "no hpsg binary next to hpsg-train: build it (cargo build --release -p hpsg-controller) or pass --hpsg",
-            )?;
-            let e = hpsg_train::eval::eval_with_controller(
-                &hpsg,
-                &model,
-                &hpsg_train::eval::EpisodeSet::new(&scenario, seed, episodes),
-                &out,
-            )?;
+        Command::Eval { model, scenario, episodes, seed, max_attempts, chunk, out, executor } => {
+            let executor = executor.executor()?;
+            let set = hpsg_train::eval::EpisodeSet {
+                max_attempts,
+                ..hpsg_train::eval::EpisodeSet::new(&scenario, seed, episodes)
+            };
+            let e = match (&executor, chunk) {
+                (hpsg_train::eval_chunks::Executor::Local { hpsg }, None) => {
+                    hpsg_train::eval::eval_with_controller(hpsg, &model, &set, &out)?
+                }
+                (_, chunk) => {
+                    anyhow::ensure!(model.is_file(), "model {} does not exist", model.display());
+                    let model = model.canonicalize().with_context(|| format!("model {}", model.display()))?;
+                    hpsg_train::eval_chunks::eval_in_chunks(&executor, &model, &set, chunk.unwrap_or(episodes), &out)?
+                }
+            };
             hpsg_train::eval::write_eval(&e, &out)?;
             print!("{}", hpsg_train::eval::markdown(&e));
         }

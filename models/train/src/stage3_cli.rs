@@ -121,9 +121,8 @@ pub struct Table1Args {
     /// order). The table shows every finished row of the same plan.
     #[arg(long = "row", value_enum)]
     rows: Vec<RewardKind>,
-    /// The controller binary (default: `hpsg` next to this binary).
-    #[arg(long)]
-    hpsg: Option<PathBuf>,
+    #[command(flatten)]
+    executor: crate::executor_cli::ExecutorArgs,
 }
 
 pub fn run_reward(a: RewardArgs) -> Result<()> {
@@ -182,10 +181,7 @@ pub fn run_finetune(a: FinetuneArgs) -> Result<()> {
 }
 
 pub fn run_table1(a: Table1Args) -> Result<()> {
-    let hpsg = a
-        .hpsg
-        .or_else(hpsg_train::eval::default_hpsg_binary)
-        .context("no hpsg binary next to hpsg-train: build it (cargo build -p hpsg-controller) or pass --hpsg")?;
+    let executor = a.executor.executor()?;
     let init = a.init.canonicalize().with_context(|| format!("checkpoint {}", a.init.display()))?;
     let reward_model = a.rm.canonicalize().with_context(|| format!("reward model {}", a.rm.display()))?;
     let (init_sha256, reward_model_sha256) = Table1Plan::input_hashes(&init, &reward_model)?;
@@ -202,7 +198,7 @@ pub fn run_table1(a: Table1Args) -> Result<()> {
     };
     let rows = if a.rows.is_empty() { RewardKind::ALL.to_vec() } else { a.rows };
     println!("{}", serde_json::to_string_pretty(&plan)?);
-    let table = hpsg_train::table1::run_table1(&plan, &rows, &a.out, &hpsg, Some(crate::stop_flag()?))?;
+    let table = hpsg_train::table1::run_table1(&plan, &rows, &a.out, &executor, Some(crate::stop_flag()?))?;
     print!("{}", std::fs::read_to_string(a.out.join("table1.md")).unwrap_or_default());
     if !table.missing.is_empty() {
         println!("{} row(s) not finished; run the same command again to continue.", table.missing.len());

@@ -36,7 +36,7 @@ use crate::curves::{Panel, SERIES, smooth, write_panels_png};
 use crate::digest::file_sha256;
 use crate::error::TrainError;
 use crate::eval::{ControllerEval, EpisodeSet, write_eval};
-use crate::eval_chunks::eval_in_chunks;
+use crate::eval_chunks::{Executor, eval_in_chunks};
 use crate::rates::{
     HTML_METRIC_HEADER, HTML_STYLE, MD_METRIC_ALIGN, MD_METRIC_HEADER, PaperRates, RateIntervals, html_metric_cells,
     md_metric_cells,
@@ -137,14 +137,14 @@ pub fn row_dir(out: &Path, kind: RewardKind) -> PathBuf {
     out.join(kind.name())
 }
 
-/// Runs (or resumes) `rows` of the plan in `out` with the controller `hpsg` (rows are a
+/// Runs (or resumes) `rows` of the plan in `out` through `executor` (rows are a
 /// choice of each call: the table always shows every finished row of the plan); `stop`
 /// ends training early with a checkpoint (the next call resumes).
 pub fn run_table1(
     plan: &Table1Plan,
     rows: &[RewardKind],
     out: &Path,
-    hpsg: &Path,
+    executor: &Executor,
     stop: Option<Arc<AtomicBool>>,
 ) -> Result<Table1, TrainError> {
     claim_plan(out, plan, Table1Plan::same_budget, "a Table I run with another plan")?;
@@ -209,7 +209,7 @@ pub fn run_table1(
             }
         }
         let set = EpisodeSet::new(&plan.scenario, plan.first_seed, plan.episodes);
-        let chunked = eval_in_chunks(hpsg, &model, &set, EVAL_CHUNK, &dir.join("eval"));
+        let chunked = eval_in_chunks(executor, &model, &set, EVAL_CHUNK, &dir.join("eval"));
         let eval = match chunked {
             Ok(e) => e,
             // Ctrl-C reaches the controller too: it ends its attempt and writes its report;

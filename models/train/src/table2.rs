@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::digest::file_sha256;
 use crate::error::TrainError;
 use crate::eval::{ControllerEval, EpisodeSet, write_eval};
-use crate::eval_chunks::{eval_in_chunks, finished_prefix};
+use crate::eval_chunks::{Executor, eval_in_chunks, finished_prefix};
 use crate::rates::{
     HTML_METRIC_HEADER, HTML_STYLE, MD_METRIC_ALIGN, MD_METRIC_HEADER, PaperRates, RateIntervals, html_metric_cells,
     md_metric_cells,
@@ -149,7 +149,7 @@ pub fn cell_dir(out: &Path, domain: &str, reward: RewardKind) -> PathBuf {
     out.join(domain).join(reward.name())
 }
 
-/// Evaluates (or reuses) the chosen cells of the plan in `out` with the controller `hpsg`,
+/// Evaluates (or reuses) the chosen cells of the plan in `out` through `executor`,
 /// then writes the table of every cell done so far; `stop` ends the run after the chunk in
 /// progress (the next call goes on from there).
 pub fn run_table2(
@@ -157,7 +157,7 @@ pub fn run_table2(
     domains: &[&str],
     rows: &[RewardKind],
     out: &Path,
-    hpsg: &Path,
+    executor: &Executor,
     stop: Option<Arc<AtomicBool>>,
 ) -> Result<Table2, TrainError> {
     claim_plan(out, plan, Table2Plan::same_cells, "a Table II run of other models or episodes")?;
@@ -173,7 +173,7 @@ pub fn run_table2(
                 continue;
             };
             let eval = dir.join("eval");
-            match eval_in_chunks(hpsg, &model.path, &plan.episode_set(domain), EVAL_CHUNK, &eval) {
+            match eval_in_chunks(executor, &model.path, &plan.episode_set(domain), EVAL_CHUNK, &eval) {
                 Ok(e) => write_eval(&e, &eval)?,
                 Err(_) if stopped() => {
                     tracing::warn!(domain, row = model.reward.name(), "evaluation interrupted; run again to go on");

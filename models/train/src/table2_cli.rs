@@ -34,9 +34,8 @@ pub struct Table2Args {
     /// Evaluate only these rows now (repeatable; default Binary, RM-only and WSR).
     #[arg(long = "row", value_enum)]
     rows: Vec<RewardKind>,
-    /// The controller binary (default: `hpsg` next to this binary).
-    #[arg(long)]
-    hpsg: Option<PathBuf>,
+    #[command(flatten)]
+    executor: crate::executor_cli::ExecutorArgs,
     /// Evaluate nothing: write and print the table of what is done so far (while another
     /// call is evaluating, for instance).
     #[arg(long)]
@@ -44,10 +43,7 @@ pub struct Table2Args {
 }
 
 pub fn run(a: Table2Args) -> Result<()> {
-    let hpsg = a
-        .hpsg
-        .or_else(hpsg_train::eval::default_hpsg_binary)
-        .context("no hpsg binary next to hpsg-train: build it (cargo build -p hpsg-controller) or pass --hpsg")?;
+    let executor = a.executor.executor()?;
     for d in &a.domains {
         if !DOMAINS.contains(&d.as_str()) {
             bail!("unknown Table II domain '{d}' (expected one of {})", DOMAINS.join(", "));
@@ -75,7 +71,7 @@ pub fn run(a: Table2Args) -> Result<()> {
         (false, false) => a.domains.iter().map(String::as_str).collect(),
     };
     let rows = if a.rows.is_empty() { ROWS.to_vec() } else { a.rows };
-    let table = run_table2(&plan, &domains, &rows, &a.out, &hpsg, Some(crate::stop_flag()?))?;
+    let table = run_table2(&plan, &domains, &rows, &a.out, &executor, Some(crate::stop_flag()?))?;
     print!("{}", std::fs::read_to_string(a.out.join("table2.md")).unwrap_or_default());
     let partial = table.cells.iter().filter(|c| c.partial).count();
     if partial + table.missing.len() > 0 {

@@ -39,6 +39,14 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--hpsg", default=None, help="hpsg binary, the same path on every node (default: `hpsg` on PATH)")
     e.add_argument("--cpus-per-shard", type=float, default=2.0, help="Ray CPUs reserved per shard (controller + twin: 2)")
     e.add_argument("--max-tries", type=int, default=3, help="tries per shard before the evaluation fails")
+    e.add_argument(
+        "--only", action="append", default=[], metavar="SHARD",
+        help="run and merge only this shard of the split (repeatable; e.g. seeds-1025-1049: hpsg-train's chunks not yet done)",
+    )
+    e.add_argument(
+        "--pictures", action="store_true",
+        help="bring each attempt's pictures back with the reports (default: none are drawn, only reports travel)",
+    )
     e.add_argument("sim_args", nargs=argparse.REMAINDER, help="after `--`: more `hpsg sim` arguments")
     c = sub.add_parser("collect", help="a preference collection as shards of episodes, merged into one database")
     c.add_argument("--address", required=True, help="Ray cluster address (HOST:PORT of the head, or 'auto')")
@@ -69,9 +77,12 @@ def _twin_beside(hpsg: str) -> str | None:
     return None
 
 
-def _connect_and_check(address: str, binaries: list[tuple[str, bool]]) -> tuple[list[dict], dict] | None:
+def _connect_and_check(
+    address: str, binaries: list[tuple[str, bool]], cpus_per_shard: float
+) -> tuple[list[dict], dict] | None:
     executor.connect(address)
     try:
+        executor.check_room(cpus_per_shard)
         return executor.check_nodes(binaries)
     except executor.NodeRefused as e:
         executor.eprint(f"error: {e}")
@@ -92,23 +103,29 @@ def _eval(a: argparse.Namespace) -> int:
     except ValueError as e:
         executor.eprint(f"error: {e}")
         return 2
+    if a.only:
+        unknown = sorted(set(a.only) - {s.name for s in shards})
+        if unknown:
+            executor.eprint(f"error: --only {', '.join(unknown)}: not shards of this split ({shards[0].name}, ...)")
+            return 2
+        shards = [s for s in shards if s.name in a.only]
     if a.max_tries < 1:
         executor.eprint("error: --max-tries must be at least 1")
         return 2
     extra = [x for x in a.sim_args if x != "--"]
-    for reserved in ("--episodes", "--seed", "--out", "--model", "--scenario"):
+    for reserved in ("--episodes", "--seed", "--out", "--model", "--scenario", "--pictures"):
         if reserved in extra:
             executor.eprint(f"error: {reserved} is the driver's to set, not an extra hpsg sim argument")
             return 2
     sim_args = ["--model", str(model), "--scenario", a.scenario, *extra]
-    if "--pictures" in extra:  # a shared output path: keep the pictures
-        sim_args.remove("--pictures")
+    if a.pictures:
+        pass  # hpsg sim writes them by default; they travel back with the report
     elif "--no-pictures" not in extra:
-        sim_args.append("--no-pictures")  # pictures would stay on the workers; reports travel
+        sim_args.append("--no-pictures")
     a.out.mkdir(parents=True, exist_ok=True)
     # hpsg sim starts the twin from its own folder: a node with another twin would differ.
     twin = _twin_beside(hpsg)
-    checked = _connect_and_check(a.address, [(hpsg, True)] + ([(twin, False)] if twin else []))
+    checked = _connect_and_check(a.address, [(hpsg, True)] + ([(twin, False)] if twin else []), a.cpus_per_shard)
     if checked is None:
         return 2
     nodes, identities = checked
@@ -116,7 +133,7 @@ def _eval(a: argparse.Namespace) -> int:
     print(f"[hpsg-ray] {len(nodes)} node(s) run {version}; {len(shards)} shard(s) of up to {a.shard_size} episodes", flush=True)
     started = time.monotonic()
     try:
-        jobs = [eval_job(hpsg, sim_args, shard) for shard in shards]
+        jobs = [eval_job(hpsg, sim_args, shard, pictures=a.pictures) for shard in shards]
         stats = executor.run_shards(jobs, a.out, a.cpus_per_shard, a.max_tries)
     except executor.ShardFailed as e:
         executor.eprint(f"error: {e}")
@@ -132,6 +149,7 @@ def _eval(a: argparse.Namespace) -> int:
         "episodes": a.episodes,
         "first_seed": a.seed,
         "shard_size": a.shard_size,
+        "only": a.only,
         "sim_args": sim_args,
         "nodes": nodes,
         "wall_s": wall_s,
@@ -166,7 +184,7 @@ def _collect(a: argparse.Namespace) -> int:
         "--model", str(model), "--scenario", a.scenario, "--seed", str(a.seed), "--calibration", str(calibration),
     ]
     a.out.mkdir(parents=True, exist_ok=True)
-    checked = _connect_and_check(a.address, [(train, True)])
+    checked = _connect_and_check(a.address, [(train, True)], a.cpus_per_shard)
     if checked is None:
         return 2
     nodes, identities = checked

@@ -133,9 +133,9 @@ def _run_shard(argv: list[str], outputs: tuple[str, ...]) -> dict:
         if proc.returncode == 0:
             buf = io.BytesIO()
             with tarfile.open(fileobj=buf, mode="w") as tar:
-                for name in outputs:
-                    if (Path(tmp) / name).exists():
-                        tar.add(Path(tmp) / name, arcname=name)
+                for pattern in outputs:
+                    for path in sorted(Path(tmp).glob(pattern)):
+                        tar.add(path, arcname=str(path.relative_to(tmp)))
             archive = buf.getvalue()
         return {
             "node": node,
@@ -180,7 +180,12 @@ def _accept(out: Path, t: Try, result: dict) -> str | None:
     if why is not None:
         shutil.rmtree(tmp, ignore_errors=True)
         return f"{why} (on node {result['node'][:12]})"
-    log = {"tries": t.number, "node": f"{result['node']} ({result['host']})", "failures": t.failures}
+    log = {
+        "tries": t.number,
+        "node": f"{result['node']} ({result['host']})",
+        "failures": t.failures,
+        "wall_s": round(result["wall_s"], 3),
+    }
     (tmp / SHARD_LOG).write_text(json.dumps(log, indent=2) + "\n")
     os.replace(tmp, final)
     return None
@@ -189,6 +194,17 @@ def _accept(out: Path, t: Try, result: dict) -> str | None:
 def _done(out: Path, job: Job) -> bool:
     d = out / "shards" / job.name
     return (d / SHARD_LOG).is_file() and all((d / o).exists() for o in job.outputs[:1])
+
+
+def check_room(cpus_per_shard: float) -> None:
+    """Raises `NodeRefused` when no alive node has ``cpus_per_shard`` CPUs: Ray would keep
+    the shards pending for ever instead of failing."""
+    most = max((n.get("Resources", {}).get("CPU", 0.0) for n in ray.nodes() if n.get("Alive")), default=0.0)
+    if most < cpus_per_shard:
+        raise NodeRefused(
+            f"no node has {cpus_per_shard:g} CPUs for a shard (the most is {most:g}): "
+            "pass a smaller --cpus-per-shard, or start the nodes with more (ray start --num-cpus)"
+        )
 
 
 def run_shards(jobs: list[Job], out: Path, cpus_per_shard: float, max_tries: int, log=print) -> dict:

@@ -23,14 +23,18 @@ PREFS_DB = "prefs.sqlite"
 
 @dataclass(frozen=True)
 class Job:
+    """``outputs``: names or glob patterns relative to the working folder; the first is the
+    one file a finished shard always has."""
+
     name: str
     argv: list[str]
     outputs: tuple[str, ...]
     check: Callable[[Path], str | None]
 
 
-def eval_job(hpsg: str, sim_args: list[str], shard: Shard) -> Job:
-    """``hpsg sim`` over the shard's seeds; its report must have exactly those seeds."""
+def eval_job(hpsg: str, sim_args: list[str], shard: Shard, pictures: bool = False) -> Job:
+    """``hpsg sim`` over the shard's seeds; its report must have exactly those seeds. With
+    ``pictures``, the run's pictures (``*.png`` beside its report) come back too."""
 
     def check(folder: Path) -> str | None:
         path = folder / REPORT
@@ -44,7 +48,7 @@ def eval_job(hpsg: str, sim_args: list[str], shard: Shard) -> Job:
         return None if seeds == want else f"the report has seeds {seeds}, the shard is {want}"
 
     argv = [hpsg, "sim", *sim_args, *shard.sim_args(), "--out", "."]
-    return Job(shard.name, argv, (REPORT,), check)
+    return Job(shard.name, argv, (REPORT, "*.png") if pictures else (REPORT,), check)
 
 
 def collect_job(hpsg_train: str, collect_args: list[str], episodes: EpisodeRange) -> Job:
