@@ -49,6 +49,20 @@ pub fn peer_python() -> PathBuf {
     py
 }
 
+/// The Python of the Ray driver's venv (`HPSG_SETUP_RAY=1 scripts/setup.sh`; test.sh asks).
+pub fn ray_python() -> PathBuf {
+    let deps = std::env::var_os("HPSG_DEPS_DIR").map(PathBuf::from).unwrap_or_else(|| repo_root().join(".deps"));
+    let py = deps.join("ray-venv/bin/python");
+    assert!(py.is_file(), "{} missing: run HPSG_SETUP_RAY=1 scripts/setup.sh (scripts/test.sh does)", py.display());
+    py
+}
+
+/// A JSON file, or a panic naming it.
+pub fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
 /// A child process killed on drop, so a failing test leaves nothing running.
 pub struct ChildGuard(pub Option<Child>);
 

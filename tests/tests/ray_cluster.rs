@@ -8,25 +8,12 @@
 //! same seeds as one `hpsg sim` process at the same time, and checks that both merged
 //! reports equal it: the same attempts with the same outcomes, the same metrics.
 
-use hpsg_e2e::{ChildGuard, attempt_outcomes, hpsg, repo_root, workspace_bin};
-use std::path::{Path, PathBuf};
+use hpsg_e2e::{ChildGuard, attempt_outcomes, hpsg, ray_python, read_json, repo_root, workspace_bin};
 use std::process::Command;
 use std::time::Duration;
 
 const HANG_GUARD: Duration = Duration::from_secs(900);
 const SIM_ARGS: [&str; 3] = ["--max-attempts", "3", "--no-pictures"];
-
-fn ray_python() -> PathBuf {
-    let deps = std::env::var_os("HPSG_DEPS_DIR").map(PathBuf::from).unwrap_or_else(|| repo_root().join(".deps"));
-    let py = deps.join("ray-venv/bin/python");
-    assert!(py.is_file(), "{} missing: run HPSG_SETUP_RAY=1 scripts/setup.sh (scripts/test.sh does)", py.display());
-    py
-}
-
-fn read_json(path: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
 
 /// Episode records without their index and wall-clock facts.
 fn episodes(r: &serde_json::Value) -> Vec<serde_json::Value> {

@@ -9,9 +9,9 @@
 //! that the killed shard took a second try and says why, and that the second run reused
 //! every shard and added nothing.
 
-use hpsg_e2e::{ChildGuard, repo_root, workspace_bin};
+use hpsg_e2e::{ChildGuard, ray_python, read_json, repo_root, workspace_bin};
 use hpsg_prefs::PrefStore;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
@@ -19,20 +19,11 @@ const HANG_GUARD: Duration = Duration::from_secs(900);
 const EPISODES: u32 = 4;
 const KILLED: u32 = 2;
 
-fn ray_python() -> PathBuf {
-    let deps = std::env::var_os("HPSG_DEPS_DIR").map(PathBuf::from).unwrap_or_else(|| repo_root().join(".deps"));
-    let py = deps.join("ray-venv/bin/python");
-    assert!(py.is_file(), "{} missing: run HPSG_SETUP_RAY=1 scripts/setup.sh (scripts/test.sh does)", py.display());
-    py
-}
+/// A state by key (episode, step): its seed, its candidates, and its pictures (name, bytes).
+type KeyedState = ((u32, u32), u64, String, Vec<(String, Vec<u8>)>);
 
-fn read_json(path: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-/// Each state by key (episode, step): its seed, its candidates, and its pictures' bytes.
-fn states(db: &Path) -> Vec<((u32, u32), u64, String, Vec<(String, Vec<u8>)>)> {
+/// Every state of the database at `db`, by key.
+fn states(db: &Path) -> Vec<KeyedState> {
     let store = PrefStore::open(db).unwrap();
     let mut out: Vec<_> = store
         .state_ids()

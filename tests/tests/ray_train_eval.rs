@@ -7,19 +7,12 @@
 //! local run of the same chunks; a chunk removed afterwards is run again alone (`--only`)
 //! and the evaluation is the same again.
 
-use hpsg_e2e::{ChildGuard, repo_root, workspace_bin};
-use std::path::{Path, PathBuf};
+use hpsg_e2e::{ChildGuard, ray_python, read_json, repo_root, workspace_bin};
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
 const HANG_GUARD: Duration = Duration::from_secs(900);
-
-fn ray_python() -> PathBuf {
-    let deps = std::env::var_os("HPSG_DEPS_DIR").map(PathBuf::from).unwrap_or_else(|| repo_root().join(".deps"));
-    let py = deps.join("ray-venv/bin/python");
-    assert!(py.is_file(), "{} missing: run HPSG_SETUP_RAY=1 scripts/setup.sh (scripts/test.sh does)", py.display());
-    py
-}
 
 fn eval_args(c: &mut Command, out: &Path) {
     c.args(["eval", "--scenario", "blocks10", "--episodes", "4", "--seed", "21", "--max-attempts", "3"]);
@@ -44,10 +37,6 @@ fn on_ray(out: &Path) -> ChildGuard {
     c.arg(ray_python().with_file_name("hpsg-ray"));
     c.env("PYTHONPATH", repo_root().join("tools/ray")).env("RAY_USAGE_STATS_ENABLED", "0");
     ChildGuard::spawn(&mut c)
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
 }
 
 /// An evaluation's numbers, without where and how long it ran.
@@ -80,26 +69,26 @@ fn an_evaluation_on_ray_equals_the_local_one_chunk_for_chunk_and_resumes_a_missi
     wait_ok(local, "local evaluation");
     wait_ok(ray, "evaluation on Ray");
 
-    let want = numbers(&json(&local_out.join("eval.json")));
-    assert_eq!(numbers(&json(&ray_out.join("eval.json"))), want, "the same evaluation");
+    let want = numbers(&read_json(&local_out.join("eval.json")));
+    assert_eq!(numbers(&read_json(&ray_out.join("eval.json"))), want, "the same evaluation");
     for chunk in ["seeds-21-22", "seeds-23-24"] {
         let path = |out: &Path| out.join("chunks").join(chunk).join("eval.json");
-        assert_eq!(numbers(&json(&path(&ray_out))), numbers(&json(&path(&local_out))), "{chunk}");
-        let shard = json(&ray_out.join("chunks").join(chunk).join("controller/shard.json"));
+        assert_eq!(numbers(&read_json(&path(&ray_out))), numbers(&read_json(&path(&local_out))), "{chunk}");
+        let shard = read_json(&ray_out.join("chunks").join(chunk).join("controller/shard.json"));
         assert_eq!(shard["tries"], 1, "{chunk}: {shard}");
     }
-    let plan = json(&ray_out.join("ray/ray.json"));
+    let plan = read_json(&ray_out.join("ray/ray.json"));
     assert_eq!(plan["shards"], 2, "{plan}");
 
     // A chunk gone (e.g. deleted as suspect): only it runs again.
     std::fs::remove_dir_all(ray_out.join("chunks/seeds-23-24")).unwrap();
     std::fs::remove_dir_all(ray_out.join("ray")).unwrap();
     wait_ok(on_ray(&ray_out), "resumed evaluation on Ray");
-    let plan = json(&ray_out.join("ray/ray.json"));
+    let plan = read_json(&ray_out.join("ray/ray.json"));
     assert_eq!(
         (plan["shards"].as_u64(), plan["only"].clone()),
         (Some(1), serde_json::json!(["seeds-23-24"])),
         "{plan}"
     );
-    assert_eq!(numbers(&json(&ray_out.join("eval.json"))), want, "the same evaluation again");
+    assert_eq!(numbers(&read_json(&ray_out.join("eval.json"))), want, "the same evaluation again");
 }

@@ -144,8 +144,10 @@ fn shard_cmd(db: &Path, first: u32, episodes: u32) -> Command {
     c
 }
 
-/// The rows with the pictures' bytes: what a merge must reproduce.
-fn rows_and_pictures(db: &Path) -> Vec<((u32, u32, u64, String), Vec<Vec<u8>>)> {
+/// A state's rows (see [`rows`]) and its pictures' bytes: what a merge must reproduce.
+type StateWithPictures = ((u32, u32, u64, String), Vec<Vec<u8>>);
+
+fn rows_and_pictures(db: &Path) -> Vec<StateWithPictures> {
     let store = PrefStore::open(db).unwrap();
     let pictures = store
         .state_ids()

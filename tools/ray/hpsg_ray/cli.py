@@ -89,6 +89,25 @@ def _connect_and_check(
         return None
 
 
+def _run_and_record(a: argparse.Namespace, jobs: list, checked: tuple[list[dict], dict], plan: dict) -> dict | None:
+    """Runs the shards; writes ``OUT/ray.json`` (the plan, the binaries, the nodes, the wall
+    time, the retries) and returns the run's stats, or None when a shard failed on every try."""
+    nodes, identities = checked
+    said = ", ".join(sorted({i["version"] or i["sha256"][:12] for i in identities.values()}))
+    print(f"[hpsg-ray] {len(nodes)} node(s) run {said}; {len(jobs)} shard(s) of up to {a.shard_size} episodes", flush=True)
+    started = time.monotonic()
+    try:
+        stats = executor.run_shards(jobs, a.out, a.cpus_per_shard, a.max_tries)
+    except executor.ShardFailed as e:
+        executor.eprint(f"error: {e}")
+        return None
+    wall_s = time.monotonic() - started
+    record = {**plan, "version": 1, "binaries": identities, "nodes": nodes, "wall_s": wall_s, **stats}
+    (a.out / "ray.json").write_text(json.dumps(record, indent=2) + "\n")
+    print(f"[hpsg-ray] {a.episodes} episodes in {wall_s:.1f} s on {len(nodes)} node(s), {stats['retries']} retried tries", flush=True)
+    return stats
+
+
 def _eval(a: argparse.Namespace) -> int:
     hpsg = _binary(a.hpsg, "hpsg")
     if not hpsg:
@@ -118,32 +137,19 @@ def _eval(a: argparse.Namespace) -> int:
             executor.eprint(f"error: {reserved} is the driver's to set, not an extra hpsg sim argument")
             return 2
     sim_args = ["--model", str(model), "--scenario", a.scenario, *extra]
-    if a.pictures:
-        pass  # hpsg sim writes them by default; they travel back with the report
-    elif "--no-pictures" not in extra:
-        sim_args.append("--no-pictures")
+    if not a.pictures and "--no-pictures" not in extra:
+        sim_args.append("--no-pictures")  # with --pictures, hpsg sim draws them and they travel back
     a.out.mkdir(parents=True, exist_ok=True)
     # hpsg sim starts the twin from its own folder: a node with another twin would differ.
     twin = _twin_beside(hpsg)
     checked = _connect_and_check(a.address, [(hpsg, True)] + ([(twin, False)] if twin else []), a.cpus_per_shard)
     if checked is None:
         return 2
-    nodes, identities = checked
-    version = identities[hpsg]["version"]
-    print(f"[hpsg-ray] {len(nodes)} node(s) run {version}; {len(shards)} shard(s) of up to {a.shard_size} episodes", flush=True)
-    started = time.monotonic()
-    try:
-        jobs = [eval_job(hpsg, sim_args, shard, pictures=a.pictures) for shard in shards]
-        stats = executor.run_shards(jobs, a.out, a.cpus_per_shard, a.max_tries)
-    except executor.ShardFailed as e:
-        executor.eprint(f"error: {e}")
-        return 1
-    wall_s = time.monotonic() - started
+    version = checked[1][hpsg]["version"]
+    jobs = [eval_job(hpsg, sim_args, shard, pictures=a.pictures) for shard in shards]
     plan = {
         "format": "hpsg-ray-eval",
-        "version": 1,
         "hpsg": version,
-        "binaries": identities,
         "model": str(model),
         "scenario": a.scenario,
         "episodes": a.episodes,
@@ -151,14 +157,11 @@ def _eval(a: argparse.Namespace) -> int:
         "shard_size": a.shard_size,
         "only": a.only,
         "sim_args": sim_args,
-        "nodes": nodes,
-        "wall_s": wall_s,
-        **stats,
     }
-    (a.out / "ray.json").write_text(json.dumps(plan, indent=2) + "\n")
+    if _run_and_record(a, jobs, checked, plan) is None:
+        return 1
     dirs = [str(a.out / "shards" / s.name) for s in shards]
     print(executor.run_checked([hpsg, "report", "merge", "--out", str(a.out), *dirs], "hpsg report merge"), flush=True)
-    print(f"[hpsg-ray] {a.episodes} episodes in {wall_s:.1f} s on {len(nodes)} node(s), {stats['retries']} retried tries", flush=True)
     return 0
 
 
@@ -187,20 +190,9 @@ def _collect(a: argparse.Namespace) -> int:
     checked = _connect_and_check(a.address, [(train, True)], a.cpus_per_shard)
     if checked is None:
         return 2
-    nodes, identities = checked
-    print(f"[hpsg-ray] {len(nodes)} node(s) run {identities[train]['version']}; {len(ranges)} shard(s) of up to {a.shard_size} episodes", flush=True)
-    started = time.monotonic()
-    try:
-        jobs = [collect_job(train, collect_args, r) for r in ranges]
-        stats = executor.run_shards(jobs, a.out, a.cpus_per_shard, a.max_tries)
-    except executor.ShardFailed as e:
-        executor.eprint(f"error: {e}")
-        return 1
-    wall_s = time.monotonic() - started
+    jobs = [collect_job(train, collect_args, r) for r in ranges]
     plan = {
         "format": "hpsg-ray-collect",
-        "version": 1,
-        "binaries": identities,
         "model": str(model),
         "scenario": a.scenario,
         "seed": a.seed,
@@ -208,15 +200,12 @@ def _collect(a: argparse.Namespace) -> int:
         "episodes": a.episodes,
         "shard_size": a.shard_size,
         "collect_args": collect_args,
-        "nodes": nodes,
-        "wall_s": wall_s,
-        **stats,
     }
-    (a.out / "ray.json").write_text(json.dumps(plan, indent=2) + "\n")
+    if _run_and_record(a, jobs, checked, plan) is None:
+        return 1
     dbs = [str(a.out / "shards" / r.name / PREFS_DB) for r in ranges]
     merged = a.out / PREFS_DB
     print(executor.run_checked([train, "prefs", "merge", "--into", str(merged), *dbs], "hpsg-train prefs merge"), flush=True)
-    print(f"[hpsg-ray] {a.episodes} episodes in {wall_s:.1f} s on {len(nodes)} node(s), {stats['retries']} retried tries", flush=True)
     return 0
 
 

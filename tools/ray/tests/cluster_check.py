@@ -23,40 +23,12 @@ os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
 
 from hpsg_ray import cli, netns  # noqa: E402
 from hpsg_ray.local import alive_nodes, local_cluster  # noqa: E402
+from procs import children, has_pair, processes  # noqa: E402
 
 
 def sim_processes(seed: int) -> list[int]:
     """Pids of `hpsg sim` runs whose first seed is `seed`."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            argv = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        args = [a.decode(errors="replace") for a in argv]
-        if len(args) > 2 and args[0].endswith("hpsg") and args[1] == "sim" and ["--seed", str(seed)] in [
-            args[i : i + 2] for i in range(len(args) - 1)
-        ]:
-            found.append(int(entry))
-    return found
-
-
-def children(pid: int) -> list[int]:
-    """Pids whose parent is `pid`."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-        except OSError:
-            continue
-        # Field 4 (after the parenthesised command name) is the parent pid.
-        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-            found.append(int(entry))
-    return found
+    return processes(lambda a: len(a) > 2 and a[0].endswith("hpsg") and a[1] == "sim" and has_pair(a, "--seed", str(seed)))
 
 
 def kill_mid_run(seed: int, record: dict, stop: threading.Event) -> None:

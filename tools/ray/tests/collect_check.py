@@ -22,22 +22,14 @@ os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
 
 from hpsg_ray import cli, netns  # noqa: E402
 from hpsg_ray.local import alive_nodes, local_cluster  # noqa: E402
+from procs import has_pair, processes  # noqa: E402
 
 
 def collect_processes(first_episode: int) -> list[int]:
     """Pids of `hpsg-train collect` runs of the shard starting at `first_episode`."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            args = [a.decode(errors="replace") for a in Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")]
-        except OSError:
-            continue
-        pairs = [args[i : i + 2] for i in range(len(args) - 1)]
-        if args[0].endswith("hpsg-train") and "collect" in args and ["--first-episode", str(first_episode)] in pairs:
-            found.append(int(entry))
-    return found
+    return processes(
+        lambda a: a[0].endswith("hpsg-train") and "collect" in a and has_pair(a, "--first-episode", str(first_episode))
+    )
 
 
 def kill_mid_run(first_episode: int, record: dict, stop: threading.Event) -> None:
