@@ -5,6 +5,7 @@ mod bench_chart;
 mod bench_compare;
 mod calib;
 mod camera;
+mod cell;
 mod chart;
 mod demo;
 mod frames;
@@ -60,6 +61,9 @@ pub enum Command {
     /// Calibration files: check, solve the camera pose.
     #[command(subcommand)]
     Calib(calib::CalibCmd),
+    /// Cell files: check one (file, calibration, model contract) before anything moves.
+    #[command(subcommand)]
+    Cell(cell::CellCmd),
     /// Policy models: inspect the contract, run on a frame, benchmark.
     #[command(subcommand)]
     Model(model::ModelCmd),
@@ -98,6 +102,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Ur(cmd) => ur::run(cmd),
         Command::Kin(cmd) => kin::run(cmd),
         Command::Calib(cmd) => calib::run(cmd),
+        Command::Cell(cmd) => cell::run(cmd),
         Command::Model(cmd) => model::run(cmd),
         Command::Sim(args) => sim::run_sim(*args),
         Command::Run(args) => sim::run_real(args),
