@@ -28,6 +28,16 @@ pub fn repo_path(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
 }
 
+/// Where the simulated cell's grasps come from (`hpsg sim --policy`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum GraspSource {
+    /// The cell's policy model.
+    Model,
+    /// The twin's scripted ground-truth policy: a baseline that shows the cell clearing
+    /// the table.
+    Oracle,
+}
+
 #[derive(Debug, Args)]
 pub struct SimArgs {
     #[command(subcommand)]
@@ -58,10 +68,9 @@ pub struct SimArgs {
     /// No per-attempt Q-map pictures.
     #[arg(long)]
     pub no_pictures: bool,
-    /// Where grasps come from: `model` (the cell's policy) or `oracle` (the twin's scripted
-    /// ground-truth policy: a baseline that shows the cell clearing the table).
-    #[arg(long, default_value = "model", value_parser = ["model", "oracle"])]
-    pub policy: String,
+    /// Where grasps come from.
+    #[arg(long, value_enum, default_value_t = GraspSource::Model)]
+    pub policy: GraspSource,
     /// Override the episode's attempt limit (the paper's 30).
     #[arg(long)]
     pub max_attempts: Option<u32>,
@@ -300,7 +309,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
         truth: true,
         pictures: !args.no_pictures,
         progress: args.episodes > 1 && std::io::IsTerminal::is_terminal(&std::io::stderr()),
-        oracle: args.policy == "oracle",
+        oracle: args.policy == GraspSource::Oracle,
         stop_scope: args.stop_scope,
     };
     let title = if opts.oracle { "HPSG simulated cell — scripted oracle policy" } else { "HPSG simulated cell" };
