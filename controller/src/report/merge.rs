@@ -288,9 +288,21 @@ fn pool_stages(parts: &[&StageSummary]) -> Vec<StageSummary> {
                 return None;
             }
             let count: u64 = of.iter().map(|s| s.count).sum();
-            let counted = || of.iter().filter(|s| s.count > 0);
-            let largest = |f: fn(&StageSummary) -> f64| counted().map(|s| f(s)).fold(0.0, f64::max);
-            let weighted: f64 = counted().map(|s| s.mean_ms * s.count as f64).sum();
+            let counted: Vec<&StageSummary> = of.iter().map(|s| **s).filter(|s| s.count > 0).collect();
+            // An unknown value (NaN: a report from before p99.9 was recorded) in any shard
+            // leaves the pooled one unknown; `f64::max` alone would turn it into a 0.
+            let largest = |f: fn(&StageSummary) -> f64| {
+                counted
+                    .iter()
+                    .map(|s| f(s))
+                    .fold(0.0, |a: f64, b| if a.is_nan() || b.is_nan() { f64::NAN } else { a.max(b) })
+            };
+            let mean_ms = match counted.as_slice() {
+                [] => 0.0,
+                // One shard's own mean, exactly (mean·count/count may differ in the last digit).
+                [only] => only.mean_ms,
+                many => many.iter().map(|s| s.mean_ms * s.count as f64).sum::<f64>() / count as f64,
+            };
             Some(StageSummary {
                 stage,
                 count,
@@ -298,9 +310,41 @@ fn pool_stages(parts: &[&StageSummary]) -> Vec<StageSummary> {
                 p99_ms: largest(|s| s.p99_ms),
                 p999_ms: largest(|s| s.p999_ms),
                 max_ms: largest(|s| s.max_ms),
-                mean_ms: if count > 0 { weighted / count as f64 } else { 0.0 },
+                mean_ms,
                 budget_misses: of.iter().map(|s| s.budget_misses).sum(),
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn stage(count: u64, mean_ms: f64, p999_ms: f64) -> StageSummary {
+        StageSummary {
+            stage: Stage::Infer,
+            count,
+            p50_ms: 1.0,
+            p99_ms: 2.0,
+            p999_ms,
+            max_ms: 3.0,
+            mean_ms,
+            budget_misses: 1,
+        }
+    }
+
+    #[test]
+    fn one_shard_keeps_its_own_mean_and_an_unknown_percentile_stays_unknown() {
+        // 0.1 * 3 / 3 is 0.10000000000000002 in f64: a single shard must not move.
+        let one = pool_stages(&[&stage(3, 0.1, 2.5)]);
+        assert_eq!(one[0].mean_ms, 0.1);
+        assert_eq!(one[0].p999_ms, 2.5);
+        let two = pool_stages(&[&stage(1, 1.0, 2.5), &stage(3, 2.0, f64::NAN)]);
+        assert_eq!((two[0].count, two[0].mean_ms, two[0].budget_misses), (4, 1.75, 2));
+        assert!(two[0].p999_ms.is_nan(), "NaN is unknown, not 0: {}", two[0].p999_ms);
+        assert_eq!(two[0].max_ms, 3.0);
+        let empty = pool_stages(&[&stage(0, f64::NAN, f64::NAN)]);
+        assert_eq!((empty[0].count, empty[0].mean_ms, empty[0].p99_ms), (0, 0.0, 0.0));
+    }
 }
