@@ -13,7 +13,8 @@
 //! * the real Robotiq 2F-85 driver over Modbus RTU, and a fake 2F-85 on a pseudo-terminal
 //!   ([`robotiq`]);
 //! * the UR controller link: RTDE client, dashboard client, and a fake UR controller that
-//!   speaks both protocols byte for byte ([`ur`]).
+//!   speaks both protocols byte for byte ([`ur`]);
+//! * `/proc` readers for watching the cell's processes from outside ([`procfs`]).
 //!
 //! What it must not do: depend on calibration, models, the simulator or the controller.
 //! Everything else in the workspace depends on this crate, never the other way round.
@@ -29,6 +30,7 @@ pub mod grasp;
 pub mod gripper;
 pub mod kinematics;
 pub mod link;
+pub mod procfs;
 pub mod robotiq;
 pub mod text_file;
 pub mod transport;

@@ -8,6 +8,7 @@
 //! Every limit on a wait here is a hang guard, not a timing assertion.
 
 use hpsg_e2e::{ChildGuard, hpsg};
+use hpsg_hal::procfs;
 use hpsg_hal::transport::{dead_node_pids, iceoryx2_config};
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -23,26 +24,12 @@ static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// Child processes of `parent` named `name` (from /proc).
 fn children_named(parent: u32, name: &str) -> Vec<u32> {
-    let mut found = Vec::new();
-    for entry in std::fs::read_dir("/proc").expect("/proc").flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
-        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else { continue };
-        // pid (comm) state ppid ...: comm may hold spaces, so split after the last ')'.
-        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else { continue };
-        let comm = &stat[open + 1..close];
-        let ppid = stat[close + 1..].split_whitespace().nth(1).and_then(|p| p.parse::<u32>().ok());
-        if ppid == Some(parent) && name.starts_with(comm) {
-            found.push(pid);
-        }
-    }
-    found
+    procfs::children(parent).into_iter().filter(|c| c.is_named(name)).map(|c| c.pid).collect()
 }
 
 fn alive(pid: u32) -> bool {
     // A zombie (reaped by nobody yet) is dead for our purposes.
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| s.rfind(')').and_then(|i| s[i + 1..].split_whitespace().next().map(|st| st != "Z")).unwrap_or(false))
-        .unwrap_or(false)
+    procfs::stat(pid).is_some_and(|s| !s.is_zombie())
 }
 
 fn sigkill(pid: u32) {

@@ -21,6 +21,7 @@ use crate::journal::JOURNAL_FILE;
 use crate::telemetry::Stage;
 use anyhow::{Context, bail};
 use clap::Args;
+use hpsg_hal::procfs;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode, Stdio};
@@ -103,30 +104,10 @@ struct SoakReport<'a> {
     latencies: &'a [AttemptLatency],
 }
 
-fn proc_rss_kib(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status.lines().find_map(|l| l.strip_prefix("VmRSS:")).and_then(|v| v.split_whitespace().next()?.parse().ok())
-}
-
-fn proc_fds(pid: u32) -> Option<u64> {
-    std::fs::read_dir(format!("/proc/{pid}/fd")).ok().map(|d| d.count() as u64)
-}
-
 fn shm_segments() -> u64 {
     std::fs::read_dir("/dev/shm")
         .map(|d| d.flatten().filter(|e| e.file_name().to_string_lossy().starts_with("iox2_")).count() as u64)
         .unwrap_or(0)
-}
-
-/// The first child of `parent` whose command name is `comm`.
-fn child_named(parent: u32, comm: &str) -> Option<u32> {
-    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
-        let pid: u32 = e.file_name().to_string_lossy().parse().ok()?;
-        let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
-        let (open, close) = (stat.find('(')?, stat.rfind(')')?);
-        let ppid: u32 = stat[close + 1..].split_whitespace().nth(1)?.parse().ok()?;
-        (ppid == parent && &stat[open + 1..close] == comm).then_some(pid)
-    })
 }
 
 /// Least-squares slope of `(t_s, value)` in value per minute.
@@ -229,13 +210,14 @@ pub fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
         if let Some(status) = child.try_wait().context("waiting for hpsg sim")? {
             break status;
         }
-        twin = twin.or_else(|| child_named(controller, "hpsg-twin"));
+        twin =
+            twin.or_else(|| procfs::children(controller).into_iter().find(|c| c.is_named("hpsg-twin")).map(|c| c.pid));
         samples.push(Sample {
             t_s: start.elapsed().as_secs_f64(),
-            controller_rss_kib: proc_rss_kib(controller),
-            controller_fds: proc_fds(controller),
-            twin_rss_kib: twin.and_then(proc_rss_kib),
-            twin_fds: twin.and_then(proc_fds),
+            controller_rss_kib: procfs::rss_kib(controller),
+            controller_fds: procfs::open_fds(controller),
+            twin_rss_kib: twin.and_then(procfs::rss_kib),
+            twin_fds: twin.and_then(procfs::open_fds),
             shm_segments: shm_segments(),
         });
         if samples.len() % 120 == 0 {
