@@ -64,9 +64,34 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _binary(given: str | None, name: str) -> str | None:
+class Refused(Exception):
+    """Arguments or a cluster the driver will not run: exit 2, the message on stderr."""
+
+
+def _binary(given: str | None, name: str, flag: str) -> str:
     found = given or shutil.which(name)
-    return str(Path(found).resolve()) if found else None
+    if not found:
+        raise Refused(f"no {name} on PATH; pass {flag} /shared/path/to/{name}")
+    return str(Path(found).resolve())
+
+
+def _file(flag: str, path: Path) -> Path:
+    path = path.resolve()
+    if not path.is_file():
+        raise Refused(f"{flag} {path}: no such file (it must exist at this path on every node)")
+    return path
+
+
+def _checked_split(make, *args):
+    try:
+        return make(*args)
+    except ValueError as e:
+        raise Refused(str(e)) from None
+
+
+def _check_tries(max_tries: int) -> None:
+    if max_tries < 1:
+        raise Refused("--max-tries must be at least 1")
 
 
 def _twin_beside(hpsg: str) -> str | None:
@@ -77,16 +102,13 @@ def _twin_beside(hpsg: str) -> str | None:
     return None
 
 
-def _connect_and_check(
-    address: str, binaries: list[tuple[str, bool]], cpus_per_shard: float
-) -> tuple[list[dict], dict] | None:
+def _connect_and_check(address: str, binaries: list[tuple[str, bool]], cpus_per_shard: float) -> tuple[list[dict], dict]:
     executor.connect(address)
     try:
         executor.check_room(cpus_per_shard)
         return executor.check_nodes(binaries)
     except executor.NodeRefused as e:
-        executor.eprint(f"error: {e}")
-        return None
+        raise Refused(str(e)) from None
 
 
 def _run_and_record(a: argparse.Namespace, jobs: list, checked: tuple[list[dict], dict], plan: dict) -> dict | None:
@@ -109,33 +131,19 @@ def _run_and_record(a: argparse.Namespace, jobs: list, checked: tuple[list[dict]
 
 
 def _eval(a: argparse.Namespace) -> int:
-    hpsg = _binary(a.hpsg, "hpsg")
-    if not hpsg:
-        executor.eprint("error: no hpsg on PATH; pass --hpsg /shared/path/to/hpsg")
-        return 2
-    model = a.model.resolve()
-    if not model.is_file():
-        executor.eprint(f"error: --model {model}: no such file (it must exist at this path on every node)")
-        return 2
-    try:
-        shards = split(a.episodes, a.seed, a.shard_size)
-    except ValueError as e:
-        executor.eprint(f"error: {e}")
-        return 2
+    hpsg = _binary(a.hpsg, "hpsg", "--hpsg")
+    model = _file("--model", a.model)
+    shards = _checked_split(split, a.episodes, a.seed, a.shard_size)
     if a.only:
         unknown = sorted(set(a.only) - {s.name for s in shards})
         if unknown:
-            executor.eprint(f"error: --only {', '.join(unknown)}: not shards of this split ({shards[0].name}, ...)")
-            return 2
+            raise Refused(f"--only {', '.join(unknown)}: not shards of this split ({shards[0].name}, ...)")
         shards = [s for s in shards if s.name in a.only]
-    if a.max_tries < 1:
-        executor.eprint("error: --max-tries must be at least 1")
-        return 2
+    _check_tries(a.max_tries)
     extra = [x for x in a.sim_args if x != "--"]
     for reserved in ("--episodes", "--seed", "--out", "--model", "--scenario", "--pictures"):
         if reserved in extra:
-            executor.eprint(f"error: {reserved} is the driver's to set, not an extra hpsg sim argument")
-            return 2
+            raise Refused(f"{reserved} is the driver's to set, not an extra hpsg sim argument")
     sim_args = ["--model", str(model), "--scenario", a.scenario, *extra]
     if not a.pictures and "--no-pictures" not in extra:
         sim_args.append("--no-pictures")  # with --pictures, hpsg sim draws them and they travel back
@@ -143,8 +151,6 @@ def _eval(a: argparse.Namespace) -> int:
     # hpsg sim starts the twin from its own folder: a node with another twin would differ.
     twin = _twin_beside(hpsg)
     checked = _connect_and_check(a.address, [(hpsg, True)] + ([(twin, False)] if twin else []), a.cpus_per_shard)
-    if checked is None:
-        return 2
     version = checked[1][hpsg]["version"]
     jobs = [eval_job(hpsg, sim_args, shard, pictures=a.pictures) for shard in shards]
     plan = {
@@ -166,30 +172,15 @@ def _eval(a: argparse.Namespace) -> int:
 
 
 def _collect(a: argparse.Namespace) -> int:
-    train = _binary(a.hpsg_train, "hpsg-train")
-    if not train:
-        executor.eprint("error: no hpsg-train on PATH; pass --hpsg-train /shared/path/to/hpsg-train")
-        return 2
-    model, calibration = a.model.resolve(), a.calibration.resolve()
-    for flag, path in (("--model", model), ("--calibration", calibration)):
-        if not path.is_file():
-            executor.eprint(f"error: {flag} {path}: no such file (it must exist at this path on every node)")
-            return 2
-    try:
-        ranges = split_episodes(a.episodes, a.first_episode, a.shard_size)
-    except ValueError as e:
-        executor.eprint(f"error: {e}")
-        return 2
-    if a.max_tries < 1:
-        executor.eprint("error: --max-tries must be at least 1")
-        return 2
+    train = _binary(a.hpsg_train, "hpsg-train", "--hpsg-train")
+    model, calibration = _file("--model", a.model), _file("--calibration", a.calibration)
+    ranges = _checked_split(split_episodes, a.episodes, a.first_episode, a.shard_size)
+    _check_tries(a.max_tries)
     collect_args = [
         "--model", str(model), "--scenario", a.scenario, "--seed", str(a.seed), "--calibration", str(calibration),
     ]
     a.out.mkdir(parents=True, exist_ok=True)
     checked = _connect_and_check(a.address, [(train, True)], a.cpus_per_shard)
-    if checked is None:
-        return 2
     jobs = [collect_job(train, collect_args, r) for r in ranges]
     plan = {
         "format": "hpsg-ray-collect",
@@ -211,10 +202,13 @@ def _collect(a: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
-    if a.command == "eval":
-        return _eval(a)
-    if a.command == "collect":
-        return _collect(a)
+    try:
+        if a.command == "eval":
+            return _eval(a)
+        if a.command == "collect":
+            return _collect(a)
+    except Refused as e:
+        executor.eprint(f"error: {e}")
     return 2
 
 
