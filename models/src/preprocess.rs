@@ -38,6 +38,15 @@
 //! tap = one 16-byte load), and the strips are replayed. On x86_64, four pixels are
 //! interpolated as four 4-channel SSE registers, transposed, and stored as four 4-pixel
 //! runs into the r, g, b and height planes. Nothing is allocated per call.
+//!
+//! Only the first half of the rotations is sampled. Rotation `i + 4` is rotation `i` turned
+//! by a further 90 deg about the centre pixel `c = (P/2, P/2)`, so
+//! `canvas_{i+4}(qx, qy) = canvas_i(c + R(90 deg)(q - c)) = canvas_i(P - qy, qx)`: with an
+//! integer centre that is an exact permutation of pixels (a transpose and a flip), not a
+//! resampling. Rotations 4..8 are therefore copied from 0..4 in 16 x 16 tiles (only the
+//! tiles that meet the rotated heightmap; the rest is padding and stays as prepared). Row
+//! 0 of a copied rotation would read column `P`, beyond the canvas, which is padding at
+//! distance `P/2` from the centre, outside the rotated square for every angle.
 
 use hpsg_calib::heightmap::Heightmap;
 
@@ -47,6 +56,15 @@ use crate::rotation::RotationFrame;
 
 /// Width of the vertical strips the rotated images are written in (see `new`).
 const STRIP: usize = 32;
+
+/// Rotations `0..SAMPLED` are sampled; rotation `i + SAMPLED` is rotation `i` plus 90 deg
+/// (8 bins of 22.5 deg), copied as a pixel permutation (see the module docs).
+const SAMPLED: usize = ROTATIONS / 2;
+// Bins are 180 deg / ROTATIONS apart, so half of them is a quarter turn.
+const _: () = assert!(ROTATIONS == 2 * SAMPLED, "rotation i + R/2 must be rotation i plus 90 deg");
+
+/// Side of the square tiles the quarter-turn copies are made in.
+const TILE: usize = 16;
 
 /// Fractional bits of the fixed-point source positions.
 const FRAC_BITS: u32 = 32;
@@ -79,10 +97,13 @@ pub struct Preprocessor {
     /// Bordered, channel-interleaved raw values; the border is always 0.
     src: Vec<[f32; INPUT_CHANNELS]>,
     spans: Vec<PreSpan>,
-    /// Per rotation: `spans[ranges[i].0..ranges[i].1]`, and the source step per rotated
-    /// pixel along a row, `(cos, sin)` in 32.32 fixed point.
-    ranges: [(usize, usize); ROTATIONS],
-    steps: [(i64, i64); ROTATIONS],
+    /// Per sampled rotation: `spans[ranges[i].0..ranges[i].1]`, and the source step per
+    /// rotated pixel along a row, `(cos, sin)` in 32.32 fixed point.
+    ranges: [(usize, usize); SAMPLED],
+    steps: [(i64, i64); SAMPLED],
+    /// Per copied rotation `i + SAMPLED`: the top-left pixels `(row, col)` of the tiles
+    /// that meet the rotated heightmap.
+    tiles: [Vec<(u16, u16)>; SAMPLED],
 }
 
 impl Preprocessor {
@@ -101,9 +122,10 @@ impl Preprocessor {
         scale[3] = 1.0 / norm.height_std;
         offset[3] = -norm.height_mean / norm.height_std;
 
-        let mut spans = Vec::with_capacity(ROTATIONS * p * p.div_ceil(STRIP));
-        let mut ranges = [(0, 0); ROTATIONS];
-        let mut steps = [(0, 0); ROTATIONS];
+        let mut spans = Vec::with_capacity(SAMPLED * p * p.div_ceil(STRIP));
+        let mut ranges = [(0, 0); SAMPLED];
+        let mut steps = [(0, 0); SAMPLED];
+        let mut tiles: [Vec<(u16, u16)>; SAMPLED] = Default::default();
         // Bordered source position of rotated pixel (qx, qy) in f64.
         let position = |i: usize, qx: usize, qy: usize| {
             let (px, py) = frame.rotated_to_padded(i, qx as f64, qy as f64);
@@ -114,7 +136,7 @@ impl Preprocessor {
         let inside =
             |x: i64, y: i64| (0..=s as i64).contains(&(x >> FRAC_BITS)) && (0..=s as i64).contains(&(y >> FRAC_BITS));
         let fixed = |v: f64| (v * ONE).round() as i64;
-        for i in 0..ROTATIONS {
+        for i in 0..SAMPLED {
             let (cos, sin) = frame.cos_sin(i);
             let step = (fixed(cos), fixed(sin));
             steps[i] = step;
@@ -163,6 +185,7 @@ impl Preprocessor {
                 }
             }
             ranges[i] = (start, spans.len());
+            tiles[i] = quarter_turn_tiles(p, &spans[start..]);
         }
         spans.shrink_to_fit();
         Self {
@@ -174,6 +197,7 @@ impl Preprocessor {
             spans,
             ranges,
             steps,
+            tiles,
         }
     }
 
@@ -224,7 +248,8 @@ impl Preprocessor {
             scale: self.scale,
             offset: self.offset,
         };
-        for (i, batch) in out.chunks_exact_mut(INPUT_CHANNELS * pp).enumerate() {
+        let (sampled, copied) = out.split_at_mut(SAMPLED * INPUT_CHANNELS * pp);
+        for (i, batch) in sampled.chunks_exact_mut(INPUT_CHANNELS * pp).enumerate() {
             let (r, rest) = batch.split_at_mut(pp);
             let (g, rest) = rest.split_at_mut(pp);
             let (b, h) = rest.split_at_mut(pp);
@@ -234,6 +259,11 @@ impl Preprocessor {
                 let planes = [&mut r[d..d + n], &mut g[d..d + n], &mut b[d..d + n], &mut h[d..d + n]];
                 kernel.span(span.x, span.y, self.steps[i], planes);
             }
+        }
+        let p = self.frame.padded_size();
+        let planes = sampled.chunks_exact(pp).zip(copied.chunks_exact_mut(pp));
+        for (plane, (src, dst)) in planes.enumerate() {
+            quarter_turn(p, &self.tiles[plane / INPUT_CHANNELS], src, dst);
         }
         Ok(())
     }
@@ -396,6 +426,44 @@ impl Kernel<'_> {
             x += step.0;
             y += step.1;
             k += 1;
+        }
+    }
+}
+
+/// The tiles of a quarter-turn copy that meet the rotated heightmap: destination pixel
+/// `(qx, qy)` shows source pixel `(P - qy, qx)`, which is written by one of `spans`
+/// (rows `qy >= 1` only; row 0 reads beyond the canvas and stays padding).
+fn quarter_turn_tiles(p: usize, spans: &[PreSpan]) -> Vec<(u16, u16)> {
+    let n = p.div_ceil(TILE);
+    let mut needed = vec![false; n * n];
+    for span in spans {
+        let (first, len) = (span.dst as usize, span.len as usize);
+        for pixel in first..first + len {
+            let (src_row, src_col) = (pixel / p, pixel % p);
+            // Source (row, col) = (qx, P - qy), so the destination is qy = P - col, qx = row.
+            if src_col == 0 {
+                continue;
+            }
+            let (qy, qx) = (p - src_col, src_row);
+            needed[(qy / TILE) * n + qx / TILE] = true;
+        }
+    }
+    let tile = |t: usize| (((t / n) * TILE) as u16, ((t % n) * TILE) as u16);
+    needed.iter().enumerate().filter(|&(_, &on)| on).map(|(t, _)| tile(t)).collect()
+}
+
+/// Writes the listed tiles of `dst`, the `P x P` plane `src` turned a quarter:
+/// `dst[qy][qx] = src[qx][P - qy]` for `qy >= 1`.
+fn quarter_turn(p: usize, tiles: &[(u16, u16)], src: &[f32], dst: &mut [f32]) {
+    for &(row0, col0) in tiles {
+        let (row0, col0) = (usize::from(row0), usize::from(col0));
+        let cols = col0..(col0 + TILE).min(p);
+        for qy in row0.max(1)..(row0 + TILE).min(p) {
+            let column = p - qy;
+            let out = &mut dst[qy * p + cols.start..qy * p + cols.end];
+            for (d, qx) in out.iter_mut().zip(cols.clone()) {
+                *d = src[qx * p + column];
+            }
         }
     }
 }
