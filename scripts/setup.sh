@@ -201,7 +201,7 @@ if [ "${HPSG_SETUP_PYTHON:-1}" = 1 ]; then
     log "creating Python venv for test peers"
     python3 -m venv "$DEPS/venv"
   fi
-  peers=("iceoryx2==$ICEORYX2_PY_VERSION" "onnxruntime==$ORT_VERSION" "numpy<3" "pymodbus==3.8.6" "pyserial==3.5" "ur_rtde==1.6.5"
+  peers=("iceoryx2==$ICEORYX2_PY_VERSION" "onnxruntime==$ORT_VERSION" "onnx==1.24.0" "numpy<3" "pymodbus==3.8.6" "pyserial==3.5" "ur_rtde==1.6.5"
          "opencv-python-headless==4.12.0.88")
   # The stamp is named by the pin list, so a changed or added pin re-runs the install on
   # machines whose .deps is cached.

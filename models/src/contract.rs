@@ -32,6 +32,7 @@
 //! | `hpsg.provenance.reward_type` | `binary` | see [`RewardType`] |
 //! | `hpsg.provenance.step` | `20000` | training step the weights come from |
 //! | `hpsg.provenance.dataset_hash` | `sha256:…` or `none` | data the model was trained on |
+//! | `hpsg.precision` (optional) | `int8` | arithmetic of the graph: `fp32` (written as absent, so fp32 exports are the files they were before the key existed) or `int8` (quantised weights and activations, float32 input and output) |
 //!
 //! Keys outside the `hpsg.` namespace (e.g. the exporter's own) are kept and shown by
 //! `inspect`, never interpreted. An unknown `hpsg.` key is refused: it is either a typo of
@@ -53,7 +54,10 @@
 //!    either symbolic or equal to the contract's).
 //! 6. Weights: `embedded-weights` (no external data), `finite-weights` (no NaN or ±inf in
 //!    any initializer, sparse initializer, `Constant` node or float node attribute such as
-//!    `epsilon`, in the main graph, in sub-graphs and in functions).
+//!    `epsilon`, in the main graph, in sub-graphs and in functions). `precision`: the graph
+//!    is what `hpsg.precision` says: an `fp32` graph has no quantisation operator
+//!    (`QuantizeLinear`, `DequantizeLinear`, `QLinear*`, `*Integer`), an `int8` graph has
+//!    some, with 8-bit integer weights.
 //! 7. Runtime (at load only, not in `inspect`): `runtime-load` (ONNX Runtime builds a
 //!    session), `runtime-output-shape` (the warm-up run's output is exactly
 //!    `hpsg.output.shape`), `runtime-finite-outputs` (and every value of it, on the empty
@@ -124,7 +128,14 @@ pub mod keys {
     /// Dataset hash.
     pub const DATASET_HASH: &str = "hpsg.provenance.dataset_hash";
 
-    /// Every key of contract v1, in documentation order.
+    /// Arithmetic of the graph (optional; absent means fp32).
+    pub const PRECISION: &str = "hpsg.precision";
+
+    /// Keys that may be absent (files written before they existed), with their meaning
+    /// when absent documented on the key.
+    pub const OPTIONAL: [&str; 1] = [PRECISION];
+
+    /// Every required key of contract v1, in documentation order.
     pub const ALL: [&str; 19] = [
         CONTRACT_VERSION,
         KIND,
@@ -188,6 +199,42 @@ impl ModelKind {
 }
 
 impl fmt::Display for ModelKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The arithmetic of the graph between its float32 input and output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// 32-bit float throughout (what training exports).
+    #[default]
+    Fp32,
+    /// Quantised: 8-bit integer weights and activations between quantise/dequantise
+    /// operators (ONNX Runtime's static quantisation, `hpsg model quantize`).
+    Int8,
+}
+
+impl Precision {
+    /// The metadata spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Precision::Fp32 => "fp32",
+            Precision::Int8 => "int8",
+        }
+    }
+
+    fn parse(s: &str) -> Option<Self> {
+        match s {
+            "fp32" => Some(Precision::Fp32),
+            "int8" => Some(Precision::Int8),
+            _ => None,
+        }
+    }
+}
+
+impl fmt::Display for Precision {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.as_str())
     }
@@ -307,6 +354,8 @@ pub struct ModelContract {
     pub normalisation: Normalisation,
     /// Where the weights come from.
     pub provenance: Provenance,
+    /// The graph's arithmetic (`hpsg.precision`; fp32 when absent).
+    pub precision: Precision,
 }
 
 impl ModelContract {
@@ -324,6 +373,7 @@ impl ModelContract {
             output_stride,
             normalisation: Normalisation::VPG,
             provenance,
+            precision: Precision::Fp32,
         }
     }
 
@@ -348,7 +398,9 @@ impl ModelContract {
         self.padded_size.saturating_sub(self.heightmap_size) / 2
     }
 
-    /// The metadata entries that encode this contract, in [`keys::ALL`] order.
+    /// The metadata entries that encode this contract: [`keys::ALL`] in order, then
+    /// `hpsg.precision` unless it is fp32 (absent means fp32, so an fp32 export is the
+    /// same file as before the key existed).
     pub fn to_metadata(&self) -> Vec<(String, String)> {
         let n = &self.normalisation;
         let p = &self.provenance;
@@ -375,7 +427,11 @@ impl ModelContract {
             p.step.to_string(),
             p.dataset_hash.clone(),
         ];
-        keys::ALL.iter().zip(values).map(|(k, v)| ((*k).to_owned(), v)).collect()
+        let mut entries: Vec<_> = keys::ALL.iter().zip(values).map(|(k, v)| ((*k).to_owned(), v)).collect();
+        if self.precision != Precision::Fp32 {
+            entries.push((keys::PRECISION.to_owned(), self.precision.as_str().to_owned()));
+        }
+        entries
     }
 
     /// Parses and checks the metadata entries of a model (rules 2 and 3 of the module docs).
@@ -386,12 +442,13 @@ impl ModelContract {
             if !k.starts_with(keys::PREFIX) {
                 continue;
             }
-            if !keys::ALL.contains(&k.as_str()) {
+            if !keys::ALL.contains(&k.as_str()) && !keys::OPTIONAL.contains(&k.as_str()) {
                 return Err(ContractViolation::new(
                     Rule::MetadataKnownKeys,
                     format!(
-                        "unknown contract metadata key `{k}` (contract v{CONTRACT_VERSION} knows: {})",
-                        keys::ALL.join(", ")
+                        "unknown contract metadata key `{k}` (contract v{CONTRACT_VERSION} knows: {}, {})",
+                        keys::ALL.join(", "),
+                        keys::OPTIONAL.join(", ")
                     ),
                 ));
             }
@@ -453,6 +510,10 @@ impl ModelContract {
         })?;
         let step: u64 = parse_int(keys::STEP, get(keys::STEP)?)?;
         let dataset_hash = non_empty(keys::DATASET_HASH, get(keys::DATASET_HASH)?)?;
+        let precision = match map.get(keys::PRECISION) {
+            None => Precision::Fp32,
+            Some(v) => Precision::parse(v).ok_or_else(|| invalid(keys::PRECISION, v, "expected `fp32` or `int8`"))?,
+        };
 
         let contract = ModelContract {
             version,
@@ -465,6 +526,7 @@ impl ModelContract {
             output_stride,
             normalisation: Normalisation { color_mean, color_std, height_mean, height_std },
             provenance: Provenance { run_id, reward_type, step, dataset_hash },
+            precision,
         };
         contract.check_consistency()?;
         if input_shape != contract.input_shape() {
@@ -637,6 +699,26 @@ mod tests {
         let md = c.to_metadata();
         assert_eq!(md.len(), keys::ALL.len());
         assert_eq!(ModelContract::from_metadata(&md).unwrap(), c);
+        let int8 = ModelContract { precision: Precision::Int8, ..sample() };
+        assert_eq!(int8.to_metadata().len(), keys::ALL.len() + 1);
+        assert_eq!(ModelContract::from_metadata(&int8.to_metadata()).unwrap(), int8);
+    }
+
+    #[test]
+    fn precision_is_optional_and_fp32_when_absent() {
+        let md = sample().to_metadata();
+        assert!(md.iter().all(|(k, _)| k != keys::PRECISION));
+        assert_eq!(ModelContract::from_metadata(&md).unwrap().precision, Precision::Fp32);
+        let with_precision = |v: &str| {
+            let mut md = sample().to_metadata();
+            md.push((keys::PRECISION.to_owned(), v.to_owned()));
+            md
+        };
+        assert_eq!(ModelContract::from_metadata(&with_precision("fp32")).unwrap().precision, Precision::Fp32);
+        assert_eq!(ModelContract::from_metadata(&with_precision("int8")).unwrap().precision, Precision::Int8);
+        let err = ModelContract::from_metadata(&with_precision("fp16")).unwrap_err();
+        assert_eq!(err.rule, Rule::MetadataValid);
+        assert!(err.detail.contains(keys::PRECISION) && err.detail.contains("fp16"), "{err}");
     }
 
     #[test]

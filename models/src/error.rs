@@ -59,6 +59,8 @@ pub enum Rule {
     FiniteWeights,
     /// Weights are embedded in the file (no external data files).
     EmbeddedWeights,
+    /// The graph's operators and weights are of the precision `hpsg.precision` declares.
+    Precision,
     /// ONNX Runtime accepts the graph and can build a session from it.
     RuntimeLoad,
     /// Running the model on the contract's input gives the contract's output shape.
@@ -89,6 +91,7 @@ impl Rule {
             Rule::Normalisation => "normalisation",
             Rule::FiniteWeights => "finite-weights",
             Rule::EmbeddedWeights => "embedded-weights",
+            Rule::Precision => "precision",
             Rule::RuntimeLoad => "runtime-load",
             Rule::RuntimeOutputShape => "runtime-output-shape",
             Rule::RuntimeFiniteOutputs => "runtime-finite-outputs",

@@ -128,6 +128,54 @@ fn bad_metadata_values() {
     assert_refused(&refuse(&m), Rule::Normalisation, &[keys::COLOR_STD]);
 }
 
+/// A `QuantizeLinear` of the graph input (dangling: the static check runs before ONNX
+/// Runtime sees the graph), with a uint8 zero point when `int8_initializer`.
+fn with_quantize_node(int8_initializer: bool) -> ModelProto {
+    let mut m = reference();
+    let input = graph(&mut m).input[0].name().to_owned();
+    let g = graph(&mut m);
+    g.initializer.push(TensorProto::from_f32("q_scale", &[], &[0.1]));
+    let mut inputs = vec![input, "q_scale".to_owned()];
+    if int8_initializer {
+        let mut zero = TensorProto::from_f32("q_zero", &[], &[0.0]);
+        zero.data_type = Some(hpsg_models::proto::data_type::UINT8);
+        zero.float_data.clear();
+        zero.raw_data = Some(vec![128]);
+        g.initializer.push(zero);
+        inputs.push("q_zero".to_owned());
+    }
+    g.node.push(NodeProto {
+        op_type: Some("QuantizeLinear".to_owned()),
+        name: Some("quantise_input".to_owned()),
+        input: inputs,
+        output: vec!["input_q".to_owned()],
+        ..NodeProto::default()
+    });
+    m
+}
+
+#[test]
+fn precision_must_match_the_graph() {
+    // An fp32 graph declared int8.
+    let mut m = reference();
+    m.metadata_props.push(StringStringEntryProto::new(keys::PRECISION, "int8"));
+    assert_refused(&refuse(&m), Rule::Precision, &[keys::PRECISION, "no quantisation operator"]);
+    // A quantised graph declared fp32, or not declared at all (which means fp32).
+    let mut m = with_quantize_node(true);
+    m.metadata_props.push(StringStringEntryProto::new(keys::PRECISION, "fp32"));
+    assert_refused(&refuse(&m), Rule::Precision, &["QuantizeLinear", "quantise_input", "fp32"]);
+    let m = with_quantize_node(true);
+    assert_refused(&refuse(&m), Rule::Precision, &["QuantizeLinear"]);
+    // Declared int8 with quantisation operators but float weights only.
+    let mut m = with_quantize_node(false);
+    m.metadata_props.push(StringStringEntryProto::new(keys::PRECISION, "int8"));
+    assert_refused(&refuse(&m), Rule::Precision, &["8-bit"]);
+    // An unknown precision is a metadata error.
+    let mut m = reference();
+    m.metadata_props.push(StringStringEntryProto::new(keys::PRECISION, "fp16"));
+    assert_refused(&refuse(&m), Rule::MetadataValid, &[keys::PRECISION, "fp16"]);
+}
+
 #[test]
 fn kind_mismatch() {
     let cfg = ReferenceNetConfig { kind: ModelKind::Reward, ..ReferenceNetConfig::default() };

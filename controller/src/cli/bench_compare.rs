@@ -19,17 +19,15 @@
 //! machine (nothing else on the cores) for numbers worth committing.
 
 use crate::cli::bench_chart::write_chart;
-use crate::cli::sim::{Twin, default_cell, repo_path};
+use crate::cli::recorded::{FrameManifest, record_frames};
+use crate::cli::sim::{default_cell, repo_path};
 use crate::config::CellConfig;
 use crate::perception::{Perception, PerceptionRequest};
 use crate::telemetry::Stage;
 use anyhow::{Context, bail, ensure};
 use clap::Args;
 use hpsg_calib::config::Calibration;
-use hpsg_hal::frame::{FrameHeader, RgbdFrame, monotonic_now_ns};
-use hpsg_hal::frame_png::{FramePair, write_color_png, write_depth_png};
-use hpsg_hal::link::{LinkOptions, RemoteDevices};
-use hpsg_hal::transport::{FrameSubscriber, SubscriberOptions, WaitOutcome};
+use hpsg_hal::frame::monotonic_now_ns;
 use hpsg_models::Pipeline;
 use hpsg_models::bench::StageStats;
 use hpsg_models::contract::ModelKind;
@@ -70,16 +68,6 @@ pub struct CompareArgs {
     /// Output folder.
     #[arg(long, default_value = "runs/bench-compare")]
     pub out: PathBuf,
-}
-
-/// `frames.json`: the recorded frames and their depth unit.
-#[derive(Debug, Serialize, Deserialize)]
-struct FrameManifest {
-    depth_scale_m: f32,
-    frames: Vec<String>,
-    /// Where they came from (free text, for the reader).
-    #[serde(default)]
-    source: String,
 }
 
 /// What the Python script writes.
@@ -165,12 +153,7 @@ pub fn compare(a: CompareArgs) -> anyhow::Result<ExitCode> {
             d
         }
     };
-    let manifest: FrameManifest = serde_json::from_slice(
-        &std::fs::read(frames_dir.join("frames.json"))
-            .with_context(|| format!("reading {}/frames.json", frames_dir.display()))?,
-    )
-    .with_context(|| format!("parsing {}/frames.json", frames_dir.display()))?;
-    ensure!(!manifest.frames.is_empty(), "{}/frames.json lists no frames", frames_dir.display());
+    let manifest = FrameManifest::load(&frames_dir)?;
     let threads = cell.file.policy.intra_threads;
     let load_before = loadavg();
 
@@ -185,49 +168,6 @@ pub fn compare(a: CompareArgs) -> anyhow::Result<ExitCode> {
     print!("{md}");
     println!("wrote {}/compare.{{json,md,png}}", a.out.display());
     Ok(ExitCode::SUCCESS)
-}
-
-/// Records one top-camera frame per scene from the twin into `dir`.
-fn record_frames(cell: &CellConfig, seed: u64, scenes: u64, dir: &Path) -> anyhow::Result<()> {
-    let sim = crate::run::require_sim(cell)?;
-    let service = format!("hpsg/bench-compare/{}/rgbd", std::process::id());
-    let twin = Twin::spawn(&sim.scenario, &service, sim.camera_fps, &[])?;
-    let devices = RemoteDevices::connect(&twin.addr, LinkOptions::default())
-        .with_context(|| format!("connecting to the twin at {}", twin.addr))?;
-    let (_arm, _gripper, control) = devices.split();
-    let mut sub = FrameSubscriber::open(&service, &SubscriberOptions::default())?;
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut names = Vec::new();
-    let mut depth_scale_m = None;
-    for k in 0..scenes {
-        let objects = control.reset(seed + k).with_context(|| format!("resetting the twin to seed {}", seed + k))?;
-        let after_ns = monotonic_now_ns();
-        let frame = loop {
-            match sub.wait_for_frame(Duration::from_secs(5))? {
-                WaitOutcome::Frame(f) if f.header.capture_time_ns > after_ns => break f,
-                WaitOutcome::Frame(_) => continue,
-                WaitOutcome::Timeout | WaitOutcome::Interrupted => bail!("no frame from the twin's camera within 5 s"),
-            }
-        };
-        let (w, h) = (frame.header.width, frame.header.height);
-        let name = format!("seed-{:04}", seed + k);
-        write_color_png(&dir.join(format!("{name}.color.png")), w, h, frame.color_used())?;
-        write_depth_png(&dir.join(format!("{name}.depth.png")), w, h, frame.depth_used())?;
-        depth_scale_m = Some(frame.header.depth_scale_m);
-        tracing::info!(%name, %objects, "recorded");
-        names.push(name);
-    }
-    drop(sub);
-    drop(control);
-    twin.finish();
-    let Some(depth_scale_m) = depth_scale_m else { bail!("no frame recorded") };
-    let manifest = FrameManifest {
-        depth_scale_m,
-        frames: names,
-        source: format!("MuJoCo twin, scenario {}, seeds {}..{}", sim.scenario, seed, seed + scenes - 1),
-    };
-    std::fs::write(dir.join("frames.json"), serde_json::to_vec_pretty(&manifest)?)?;
-    Ok(())
 }
 
 /// The Rust loop's stage times (ms) per timed cycle, in [`Stage::ALL`] order (the
@@ -246,13 +186,7 @@ fn rust_side(
         .with_context(|| format!("loading calibration {}", cell.calibration_path.display()))?;
     let runtime = RuntimeConfig { intra_threads: file.policy.intra_threads, ..RuntimeConfig::default() };
     let pipeline = Pipeline::load(&cell.model_path, ModelKind::Policy, &runtime)?;
-    let mut frames = Vec::new();
-    for name in &manifest.frames {
-        let pair = FramePair::load(frames_dir, name)?;
-        let mut frame = RgbdFrame::new_boxed();
-        pair.write_into(&mut frame, FrameHeader::new(0, 0, 0, 0, manifest.depth_scale_m));
-        frames.push(frame);
-    }
+    let mut frames = manifest.frames(frames_dir)?;
     // A private service name: nothing publishes on it; frames come from memory.
     let mut camera = file.camera.clone();
     camera.service = format!("hpsg/bench-compare/{}/unused", std::process::id());

@@ -1,4 +1,5 @@
-//! `hpsg frames watch`: the controller side of the frame transport, for bring-up.
+//! `hpsg frames watch`: the controller side of the frame transport, for bring-up;
+//! `hpsg frames record`: frames of the twin's camera kept on disk (see `cli::recorded`).
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
@@ -13,6 +14,26 @@ use std::time::{Duration, Instant};
 pub enum FramesCmd {
     /// Subscribe, validate, print per-frame latency and drops; exit with a JSON summary.
     Watch(WatchArgs),
+    /// Record one frame per scene from the MuJoCo twin of a cell file into a folder
+    /// (frames.json + NAME.color.png / NAME.depth.png), for `hpsg bench compare --frames`
+    /// and `hpsg model quantize`.
+    Record(RecordArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// Cell file whose `[device]` twin (scenario, camera) records.
+    #[arg(long)]
+    pub cell: Option<std::path::PathBuf>,
+    /// Scene seed of the first frame.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Scenes, one frame each (seeds `seed..seed + scenes`).
+    #[arg(long, default_value_t = 8)]
+    pub scenes: u64,
+    /// Output folder.
+    #[arg(long)]
+    pub out: std::path::PathBuf,
 }
 
 #[derive(Debug, Args)]
@@ -43,6 +64,12 @@ pub struct WatchArgs {
 pub fn run(cmd: FramesCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         FramesCmd::Watch(args) => watch(args),
+        FramesCmd::Record(a) => {
+            let cell = crate::config::CellConfig::load(&a.cell.unwrap_or_else(crate::cli::sim::default_cell))?;
+            let manifest = crate::cli::recorded::record_frames(&cell, a.seed, a.scenes, &a.out)?;
+            println!("recorded {} frames into {} ({})", manifest.frames.len(), a.out.display(), manifest.source);
+            Ok(ExitCode::SUCCESS)
+        }
     }
 }
 

@@ -12,6 +12,8 @@ mod frames;
 mod gripper;
 mod kin;
 mod model;
+mod quantize;
+mod recorded;
 mod report;
 mod sim;
 mod soak;

@@ -22,6 +22,9 @@ pub enum ModelCmd {
     Run(RunArgs),
     /// Per-stage latency (pre, ORT, post, argmax; median and p99) on a synthetic blocks heightmap.
     Bench(BenchArgs),
+    /// An int8 copy of an fp32 model (ONNX Runtime static quantisation, calibrated on
+    /// recorded frames), with its argmax agreement and speed-up on other frames.
+    Quantize(crate::cli::quantize::QuantizeArgs),
     /// Write the untrained, seeded reference network (the demo model until trained ones exist).
     WriteReference {
         #[arg(long)]
@@ -82,6 +85,7 @@ pub fn run(cmd: ModelCmd) -> anyhow::Result<ExitCode> {
             let report = bench(&mut p, &hm, a.runs, 10).context("benchmarking")?;
             println!("{}", serde_json::to_string_pretty(&report)?);
         }
+        ModelCmd::Quantize(a) => crate::cli::quantize::quantize(a)?,
         ModelCmd::WriteReference { out, seed } => {
             write_reference_model(&out, seed, &ReferenceNetConfig::default())
                 .with_context(|| format!("writing {}", out.display()))?;

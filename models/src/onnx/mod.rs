@@ -25,7 +25,7 @@ use self::proto::type_proto::Value;
 use self::proto::{DATA_LOCATION_EXTERNAL, data_type};
 pub use self::proto::{Dim, GraphProto, ModelProto, NodeProto, TensorProto, TypeProto, ValueInfoProto};
 
-use crate::contract::{INPUT_CHANNELS, ModelContract, ModelKind, keys};
+use crate::contract::{INPUT_CHANNELS, ModelContract, ModelKind, Precision, keys};
 use crate::error::{ContractViolation, Rule};
 
 /// A graph input or output as declared in the file.
@@ -131,7 +131,48 @@ pub fn validate_model(
     }
     check_signature(model, &contract)?;
     check_weights(model)?;
+    check_precision(model, contract.precision)?;
     Ok(contract)
+}
+
+/// Operators that only a quantised graph has (besides every `QLinear*`).
+const QUANTISATION_OPS: [&str; 5] =
+    ["QuantizeLinear", "DequantizeLinear", "DynamicQuantizeLinear", "ConvInteger", "MatMulInteger"];
+
+fn is_quantisation_op(op: &str) -> bool {
+    QUANTISATION_OPS.contains(&op) || op.starts_with("QLinear")
+}
+
+/// Rule 6, `precision`: the graph is of the arithmetic `hpsg.precision` declares. An fp32
+/// graph (the default) has no quantisation operator in its main graph or its functions;
+/// an int8 graph has some, and 8-bit integer initializers (the quantised weights).
+pub fn check_precision(model: &ModelProto, precision: Precision) -> Result<(), ContractViolation> {
+    let empty = GraphProto::default();
+    let graph = model.graph.as_ref().unwrap_or(&empty);
+    let nodes = graph.node.iter().chain(model.functions.iter().flat_map(|f| &f.node));
+    let mut quantised = nodes.filter(|n| is_quantisation_op(n.op_type()));
+    let first = quantised.next();
+    let int8_weights = graph.initializer.iter().any(|t| matches!(t.data_type(), data_type::INT8 | data_type::UINT8));
+    let violation = |detail: String| Err(ContractViolation::new(Rule::Precision, detail));
+    match (precision, first) {
+        (Precision::Fp32, Some(node)) => violation(format!(
+            "the graph has quantisation operators (first: `{}` node `{}`, {} in all) but `{}` is fp32 or absent; \
+             a quantised model must declare `int8`",
+            node.op_type(),
+            node.name(),
+            1 + quantised.count(),
+            keys::PRECISION
+        )),
+        (Precision::Int8, None) => violation(format!(
+            "`{}` is int8 but the graph has no quantisation operator (QuantizeLinear, DequantizeLinear, QLinear*, *Integer)",
+            keys::PRECISION
+        )),
+        (Precision::Int8, Some(_)) if !int8_weights => violation(format!(
+            "`{}` is int8 but no initializer is 8-bit integer: the weights are not quantised",
+            keys::PRECISION
+        )),
+        _ => Ok(()),
+    }
 }
 
 /// Rule 5: one input and one output, named, float32, rank 4, right channels and sizes.

@@ -52,6 +52,10 @@ pub mod data_type {
     pub const DOUBLE: i32 = DataType::Double as i32;
     /// bfloat16.
     pub const BFLOAT16: i32 = DataType::Bfloat16 as i32;
+    /// int8.
+    pub const INT8: i32 = DataType::Int8 as i32;
+    /// uint8.
+    pub const UINT8: i32 = DataType::Uint8 as i32;
 
     /// The ONNX name of a data type code (`FLOAT`, `INT64`, ...; `UNKNOWN(n)` otherwise).
     pub fn name(code: i32) -> String {
