@@ -21,6 +21,18 @@
 //! Masking: a cell is [`MASKED`] when the heightmap has no valid depth there, or when the
 //! workspace mask (default: everything allowed) excludes it. Masked cells can never be
 //! selected.
+//!
+//! # The argmax without the maps
+//!
+//! The greedy path needs only the best action ([`Postprocessor::best`]), and a bilinear
+//! value never exceeds the largest of its four taps. So the cells are grouped once by the
+//! 2 x 2 window of network outputs they interpolate (per rotation), each window's bound is
+//! the max of its four outputs (12,800 values, not 401,408), and windows are searched in
+//! descending order of bound until the next bound is below the best value found: every
+//! cell left out is then strictly worse, so the result (ties to the lowest flat index
+//! included) is exactly the argmax of the maps [`Postprocessor::run`] writes. Should more
+//! than [`SEARCHED_WINDOWS`] windows be needed (most of the maps masked, or flat), the
+//! rest is evaluated in full.
 
 use crate::contract::{ModelContract, ROTATIONS};
 use crate::error::{ContractViolation, ModelError, Rule};
@@ -39,6 +51,10 @@ struct PostTap {
     fy: f32,
 }
 
+/// Windows [`Postprocessor::best`] visits in order of bound before it evaluates the rest
+/// in full.
+pub const SEARCHED_WINDOWS: usize = 256;
+
 /// Turns network outputs into masked Q maps. See the module docs.
 #[derive(Debug, Clone)]
 pub struct Postprocessor {
@@ -49,8 +65,13 @@ pub struct Postprocessor {
     workspace: Vec<bool>,
     /// Per-call scratch: `valid && workspace`, kept to avoid an allocation per call.
     mask: Vec<bool>,
-    /// Scratch of [`Self::best`]: one row of Q values.
-    row: Vec<f32>,
+    /// The cells of each network-output window: per rotation `i` and window `w = y0 * L +
+    /// x0`, `cells[starts[i * L * L + w]..starts[i * L * L + w + 1]]` (flat `row * S +
+    /// col` within the rotation, ascending).
+    cells: Vec<u32>,
+    starts: Vec<u32>,
+    /// Scratch of [`Self::best`]: `(bound, rotation * L * L + window)` per window.
+    bounds: Vec<(f32, u32)>,
 }
 
 impl Postprocessor {
@@ -85,6 +106,7 @@ impl Postprocessor {
                 }
             }
         }
+        let (cells, starts) = group_by_window(&taps, s * s, l);
         Ok(Self {
             frame,
             stride,
@@ -92,7 +114,9 @@ impl Postprocessor {
             taps,
             workspace: vec![true; s * s],
             mask: vec![true; s * s],
-            row: vec![MASKED; s],
+            cells,
+            starts,
+            bounds: Vec::with_capacity(ROTATIONS * l * l),
         })
     }
 
@@ -146,39 +170,61 @@ impl Postprocessor {
         Ok(())
     }
 
-    /// The highest-Q unmasked action of the maps [`Self::run`] would write, computed in
-    /// the same pass without writing them: the same taps, the same masks, the same tie
-    /// rule as [`crate::select::argmax`] (lowest flat index; masked and NaN cells never
-    /// win). `Ok(None)` when every cell is masked. Allocation-free.
+    /// The highest-Q unmasked action of the maps [`Self::run`] would write, without
+    /// writing them (see "The argmax without the maps" in the module docs): the same taps,
+    /// the same masks, the same tie rule as [`crate::select::argmax`] (lowest flat index;
+    /// masked and NaN cells never win). `Ok(None)` when every cell is masked.
+    /// Allocation-free.
     pub fn best(&mut self, raw: &[f32], valid: &[bool]) -> Result<Option<ScoredAction>, ModelError> {
         let n = self.check(raw, valid, None)?;
-        let s = self.frame.heightmap_size();
-        let l = self.side;
-        let row_buf = &mut self.row;
-        let mut best: Option<(usize, f32)> = None;
-        let mut best_q = f32::NEG_INFINITY;
-        // Row by row into a small buffer that stays in L1 (the same branch-free loop as
-        // `run`), then a max over the row; only a row that beats the best so far is
-        // searched for its first maximum. Two tight passes beat one branchy pass here.
-        for (rotation, taps) in self.taps.chunks_exact(n).enumerate() {
-            for (row, (taps, mask)) in taps.chunks_exact(s).zip(self.mask.chunks_exact(s)).enumerate() {
-                for ((t, q), &keep) in taps.iter().zip(row_buf.iter_mut()).zip(mask) {
-                    *q = if keep { bilinear(raw, t, l) } else { MASKED };
-                }
-                let m = row_max(row_buf);
-                // `>` keeps the earlier of equal values; NaN never wins (`max` skips it).
-                if m > best_q
-                    && let Some(col) = row_buf.iter().position(|&v| v == m)
-                {
-                    best_q = m;
-                    best = Some(((rotation * s + row) * s + col, m));
+        let (s, l) = (self.frame.heightmap_size(), self.side);
+        let ll = l * l;
+        self.bounds.clear();
+        for (w, quad) in (0..ROTATIONS * ll).map(|w| (w, w % ll)) {
+            let (y0, x0) = (quad / l, quad % l);
+            if y0 + 1 < l && x0 + 1 < l && self.starts[w] < self.starts[w + 1] {
+                let b = w - quad + y0 * l + x0;
+                let m = raw[b].max(raw[b + 1]).max(raw[b + l]).max(raw[b + l + 1]);
+                // NaN-only windows have no candidate (NaN never wins).
+                if !m.is_nan() {
+                    self.bounds.push((m, w as u32));
                 }
             }
         }
-        Ok(best.map(|(flat, q)| ScoredAction {
-            action: GraspAction { rotation: flat / n, row: (flat % n) / s, col: flat % s },
-            q,
-        }))
+        let by_bound = |a: &(f32, u32), b: &(f32, u32)| b.0.total_cmp(&a.0);
+        let k = SEARCHED_WINDOWS.min(self.bounds.len());
+        if k < self.bounds.len() {
+            self.bounds.select_nth_unstable_by(k, by_bound);
+        }
+        self.bounds[..k].sort_unstable_by(by_bound);
+        let (head, rest) = self.bounds.split_at(k);
+        // The largest bound among the windows not in the head.
+        let rest_bound = rest.iter().fold(f32::NEG_INFINITY, |m, w| m.max(w.0));
+        let mut best = Best::default();
+        for &(bound, w) in head.iter() {
+            if bound < best.q {
+                return Ok(best.action(n, s));
+            }
+            self.window(raw, w as usize, n, &mut best);
+        }
+        if rest_bound >= best.q {
+            for &(_, w) in rest.iter() {
+                self.window(raw, w as usize, n, &mut best);
+            }
+        }
+        Ok(best.action(n, s))
+    }
+
+    /// Evaluates the unmasked cells of one window (index `rotation * L * L + window`).
+    fn window(&self, raw: &[f32], w: usize, n: usize, best: &mut Best) {
+        let rotation = w / (self.side * self.side);
+        let cells = &self.cells[self.starts[w] as usize..self.starts[w + 1] as usize];
+        for &cell in cells {
+            let cell = cell as usize;
+            if self.mask[cell] {
+                best.offer(rotation * n + cell, bilinear(raw, &self.taps[rotation * n + cell], self.side));
+            }
+        }
     }
 
     /// Checks the buffer sizes and refreshes the combined mask; returns `S * S`.
@@ -224,18 +270,57 @@ impl Postprocessor {
     }
 }
 
-/// The largest non-NaN value (`-inf` if none), in eight independent lanes so that it
-/// vectorises.
-fn row_max(v: &[f32]) -> f32 {
-    let mut lanes = [f32::NEG_INFINITY; 8];
-    let chunks = v.chunks_exact(8);
-    let tail = chunks.remainder().iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
-    for c in chunks {
-        for (m, &x) in lanes.iter_mut().zip(c) {
-            *m = m.max(x);
+/// The best cell seen so far: highest value, then lowest flat index.
+#[derive(Debug, Clone, Copy)]
+struct Best {
+    q: f32,
+    flat: usize,
+}
+
+impl Default for Best {
+    fn default() -> Self {
+        Self { q: f32::NEG_INFINITY, flat: usize::MAX }
+    }
+}
+
+impl Best {
+    /// NaN and -inf never win; equal values go to the lower flat index.
+    #[inline(always)]
+    fn offer(&mut self, flat: usize, q: f32) {
+        if q > self.q || (q == self.q && q > f32::NEG_INFINITY && flat < self.flat) {
+            *self = Self { q, flat };
         }
     }
-    lanes.iter().fold(tail, |a, &b| a.max(b))
+
+    fn action(self, n: usize, s: usize) -> Option<ScoredAction> {
+        (self.flat != usize::MAX).then(|| ScoredAction {
+            action: GraspAction { rotation: self.flat / n, row: (self.flat % n) / s, col: self.flat % s },
+            q: self.q,
+        })
+    }
+}
+
+/// Groups the cells of each rotation by the network-output window their tap starts at:
+/// `(cells, starts)` as [`Postprocessor`] keeps them.
+fn group_by_window(taps: &[PostTap], n: usize, l: usize) -> (Vec<u32>, Vec<u32>) {
+    let windows = ROTATIONS * l * l;
+    // Tap bases index the whole [8][L][L] output, so they already are `rotation * L * L +
+    // window`: a counting sort on them.
+    let mut starts = vec![0u32; windows + 1];
+    for t in taps {
+        starts[t.base as usize + 1] += 1;
+    }
+    for w in 0..windows {
+        starts[w + 1] += starts[w];
+    }
+    let mut fill = starts.clone();
+    let mut cells = vec![0u32; taps.len()];
+    for (k, t) in taps.iter().enumerate() {
+        let slot = &mut fill[t.base as usize];
+        cells[*slot as usize] = (k % n) as u32;
+        *slot += 1;
+    }
+    (cells, starts)
 }
 
 /// The upsampled, rotated-back value of one tap (`raw` is `[8][L][L]`, `l = L`).
@@ -296,6 +381,63 @@ mod tests {
         assert!(Postprocessor::new(frame.clone(), 7).is_err());
         assert!(Postprocessor::new(frame.clone(), 0).is_err());
         assert!(Postprocessor::new(frame, 320).is_err());
+    }
+
+    /// Smooth maps like a network's (a few bumps per rotation), and the cases that make
+    /// the window search fall back or tie: a clamped plateau, NaN outputs, the peak masked,
+    /// almost everything masked, half the workspace excluded.
+    #[test]
+    fn best_equals_the_argmax_on_smooth_tied_nan_and_masked_maps() {
+        use rand::{Rng, SeedableRng};
+        let frame = RotationFrame::new(224, 320).unwrap();
+        let mut post = Postprocessor::new(frame, 8).unwrap();
+        let l = 40;
+        let mut q = QMaps::new(224);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for case in 0..30 {
+            let mut raw = vec![0.0f32; post.raw_len()];
+            for r in 0..ROTATIONS {
+                for _ in 0..3 {
+                    let (cx, cy, h, w) = (
+                        rng.gen_range(0.0..40.0),
+                        rng.gen_range(0.0..40.0),
+                        rng.r#gen::<f32>(),
+                        rng.gen_range(1.0..6.0),
+                    );
+                    for y in 0..l {
+                        for x in 0..l {
+                            let d2 = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)) / (w * w);
+                            raw[(r * l + y) * l + x] += h * (-d2).exp();
+                        }
+                    }
+                }
+            }
+            let mut valid = vec![true; 224 * 224];
+            let mut workspace = vec![true; 224 * 224];
+            match case % 6 {
+                1 => raw.iter_mut().for_each(|v| *v = v.min(0.3)),
+                2 => {
+                    let n = raw.len();
+                    (0..200).for_each(|_| raw[rng.gen_range(0..n)] = f32::NAN);
+                }
+                3 => {
+                    post.set_workspace_mask(&workspace).unwrap();
+                    post.run(&raw, &valid, &mut q).unwrap();
+                    let top = crate::select::argmax(q.view()).unwrap().action;
+                    for (c, v) in valid.iter_mut().enumerate() {
+                        let (row, col) = (c / 224, c % 224);
+                        *v = row.abs_diff(top.row) > 30 || col.abs_diff(top.col) > 30;
+                    }
+                }
+                4 => valid.iter_mut().for_each(|v| *v = rng.gen_range(0..500) == 0),
+                5 => workspace.iter_mut().enumerate().for_each(|(c, w)| *w = c % 224 < 112),
+                _ => {}
+            }
+            post.set_workspace_mask(&workspace).unwrap();
+            post.run(&raw, &valid, &mut q).unwrap();
+            let want = crate::select::argmax(q.view());
+            assert_eq!(post.best(&raw, &valid).unwrap(), want, "case {case}");
+        }
     }
 
     #[test]
