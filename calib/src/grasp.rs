@@ -154,22 +154,43 @@ pub fn action_of(cal: &Calibration, base_from_tcp: &Isometry3<f64>) -> Result<Gr
     Ok(GraspAction { rotation: yaw_to_rotation(yaw_of(base_from_tcp)), row, col })
 }
 
-/// One yaw's plan: IK of every waypoint and the guard's check of every segment.
+/// IK of one waypoint nearest `near`, named in the error.
+fn waypoint_ik(
+    cal: &Calibration,
+    waypoint: &'static str,
+    base_from_tcp: Isometry3<f64>,
+    near: &Joints,
+) -> Result<Joints, WaypointError> {
+    cal.robot()
+        .ik_nearest(&(base_from_tcp * cal.flange_from_tcp().inverse()), near)
+        .map_err(|error| WaypointError::Ik { waypoint, error })
+}
+
+/// The pre-grasp joints of one yaw, nearest the current joints: what decides which of
+/// the two symmetric yaws is preferred.
+fn pre_grasp_of(
+    cal: &Calibration,
+    at: &GraspCommand,
+    current: &Joints,
+    primitive: &GraspPrimitiveConfig,
+) -> Result<Joints, WaypointError> {
+    waypoint_ik(cal, "pre-grasp", at.above(primitive.pre_grasp_height_m), current)
+}
+
+/// One yaw's plan from its pre-grasp joints: IK of every other waypoint and the guard's
+/// check of every segment.
 fn plan_yaw(
     cal: &Calibration,
     guard: &MotionGuard,
     at: &GraspCommand,
     current: &Joints,
     primitive: &GraspPrimitiveConfig,
+    pre_grasp: Result<Joints, WaypointError>,
 ) -> Result<GraspPlan, WaypointError> {
-    let robot = cal.robot();
-    let tcp_from_flange = cal.flange_from_tcp().inverse();
     let ik = |waypoint: &'static str, base_from_tcp: Isometry3<f64>, near: &Joints| {
-        robot
-            .ik_nearest(&(base_from_tcp * tcp_from_flange), near)
-            .map_err(|error| WaypointError::Ik { waypoint, error })
+        waypoint_ik(cal, waypoint, base_from_tcp, near)
     };
-    let pre_grasp = ik("pre-grasp", at.above(primitive.pre_grasp_height_m), current)?;
+    let pre_grasp = pre_grasp?;
     let at_grasp = ik("grasp", at.base_from_tcp(), &pre_grasp)?;
     let lift_height = (primitive.lift_z_m - at.z).max(primitive.pre_grasp_height_m);
     let lift = ik("lift", at.above(lift_height), &at_grasp)?;
@@ -204,8 +225,11 @@ fn plan_yaw(
     })
 }
 
-/// Step 4: envelope check of the grasp pose, then the whole primitive planned for both
-/// symmetric yaws; the valid one nearest the current joints wins.
+/// Step 4: envelope check of the grasp pose, then the whole primitive planned for the
+/// symmetric yaws; the valid one whose pre-grasp is nearest the current joints wins (the
+/// bin's own yaw on a tie). The pre-grasp decides the order, so the preferred yaw is planned
+/// first and its twin only if the preferred one is invalid: the same plan as planning both,
+/// at half the cost when the first is valid.
 pub fn plan_grasp(
     cal: &Calibration,
     target: &GraspTarget,
@@ -225,16 +249,30 @@ pub fn plan_grasp(
         p.flipped = true;
         p
     };
-    match (plan_yaw(cal, &guard, &at(yaw), current, primitive), plan_yaw(cal, &guard, &at(twin), current, primitive)) {
-        (Ok(a), Ok(b)) => {
-            if joint_distance_sq(&b.pre_grasp, current) < joint_distance_sq(&a.pre_grasp, current) {
-                Ok(flip(b))
-            } else {
-                Ok(a)
-            }
+    let (own, other) = (at(yaw), at(twin));
+    let (own_pre, other_pre) =
+        (pre_grasp_of(cal, &own, current, primitive), pre_grasp_of(cal, &other, current, primitive));
+    // The twin goes first only when its pre-grasp is strictly nearer, or the own one has none.
+    let twin_first = match (&own_pre, &other_pre) {
+        (Ok(a), Ok(b)) => joint_distance_sq(b, current) < joint_distance_sq(a, current),
+        (Err(_), Ok(_)) => true,
+        _ => false,
+    };
+    let plan = |at: &GraspCommand, pre| plan_yaw(cal, &guard, at, current, primitive, pre);
+    let (own_plan, other_plan) = if twin_first {
+        match plan(&other, other_pre) {
+            Ok(b) => return Ok(flip(b)),
+            Err(e) => (plan(&own, own_pre), Err(e)),
         }
-        (Ok(a), Err(_)) => Ok(a),
-        (Err(_), Ok(b)) => Ok(flip(b)),
+    } else {
+        match plan(&own, own_pre) {
+            Ok(a) => return Ok(a),
+            Err(e) => (Err(e), plan(&other, other_pre)),
+        }
+    };
+    match (own_plan, other_plan) {
+        (Ok(a), _) => Ok(a),
+        (_, Ok(b)) => Ok(flip(b)),
         (Err(error), Err(flipped_error)) => Err(GraspError::Unreachable {
             yaw_deg: target.pose.yaw.to_degrees(),
             error: Box::new(error),
@@ -401,6 +439,68 @@ mod tests {
         // With the twin available the wrist takes the shorter way, so some yaws are executed
         // as their twin.
         assert!(flips > 0);
+    }
+
+    /// The rule as it reads: plan both yaws, keep the valid one whose pre-grasp is nearest
+    /// (the bin's own yaw on a tie). `plan_grasp` plans the twin only when needed; it must
+    /// give the same plan or the same errors, on the open cell and on a cell whose wrist 3
+    /// range forces the twin or makes both fail.
+    #[test]
+    fn planning_the_preferred_yaw_first_equals_planning_both() {
+        let tight = edited(
+            "kinematics = \"sim\"",
+            "kinematics = \"sim\"\njoint_limits_deg = [[-360, 360], [-360, 360], [-180, 180], [-360, 360], [-360, 360], [47, 237]]",
+        );
+        let (mut compared, mut flipped, mut failed) = (0, 0, 0);
+        // A drop-off beyond the arm's reach: both yaws fail, at the same waypoint.
+        let mut unreachable_dropoff = primitive();
+        unreachable_dropoff.dropoff = UrPose::from_array([2.0, 0.0, 0.22, PI, 0.0, 0.0]);
+        let cells = [
+            (sim(), primitive()),
+            (Calibration::from_toml_str(&tight).unwrap(), primitive()),
+            (sim(), unreachable_dropoff),
+        ];
+        for (cal, primitive) in cells {
+            let primitive = || primitive;
+            let guard = MotionGuard::for_calibration(&cal);
+            let hm = flat(&cal, 0.04);
+            for rotation in 0..ROTATIONS {
+                for (row, col) in [(0, 0), (20, 20), (112, 112), (200, 40), (223, 223), (5, 210)] {
+                    let target = grasp_target(&cal, &hm, GraspAction { rotation, row, col }).unwrap();
+                    let both = |yaw: f64| {
+                        let at = GraspCommand { yaw: wrap_angle(yaw), ..target.pose };
+                        plan_yaw(&cal, &guard, &at, &HOME, &primitive(), pre_grasp_of(&cal, &at, &HOME, &primitive()))
+                    };
+                    let want = match (both(target.pose.yaw), both(target.pose.yaw + PI)) {
+                        (Ok(a), Ok(b))
+                            if joint_distance_sq(&b.pre_grasp, &HOME) < joint_distance_sq(&a.pre_grasp, &HOME) =>
+                        {
+                            Ok(GraspPlan { flipped: true, ..b })
+                        }
+                        (Ok(a), _) => Ok(a),
+                        (Err(_), Ok(b)) => Ok(GraspPlan { flipped: true, ..b }),
+                        (Err(a), Err(b)) => Err((a.to_string(), b.to_string())),
+                    };
+                    let got = plan_grasp(&cal, &target, &HOME, &primitive());
+                    match (got, want) {
+                        (Ok(g), Ok(w)) => {
+                            assert_eq!(g, w, "rotation {rotation} cell ({row}, {col})");
+                            flipped += g.flipped as usize;
+                        }
+                        (Err(GraspError::Unreachable { error, flipped_error, .. }), Err((a, b))) => {
+                            assert_eq!((error.to_string(), flipped_error.to_string()), (a, b));
+                            failed += 1;
+                        }
+                        (g, w) => panic!("rotation {rotation} cell ({row}, {col}): {g:?} vs {w:?}"),
+                    }
+                    compared += 1;
+                }
+            }
+        }
+        assert_eq!(compared, 3 * ROTATIONS * 6);
+        assert!(flipped > 0, "the twin was never chosen");
+        assert_eq!(failed, ROTATIONS * 6, "only the unreachable drop-off fails, every time");
+        eprintln!("{compared} targets, {flipped} flipped, {failed} unreachable both ways");
     }
 
     #[test]
