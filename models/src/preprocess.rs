@@ -248,8 +248,10 @@ impl Preprocessor {
             scale: self.scale,
             offset: self.offset,
         };
+        let p = self.frame.padded_size();
         let (sampled, copied) = out.split_at_mut(SAMPLED * INPUT_CHANNELS * pp);
-        for (i, batch) in sampled.chunks_exact_mut(INPUT_CHANNELS * pp).enumerate() {
+        let rotations = sampled.chunks_exact_mut(INPUT_CHANNELS * pp).zip(copied.chunks_exact_mut(INPUT_CHANNELS * pp));
+        for (i, (batch, turned)) in rotations.enumerate() {
             let (r, rest) = batch.split_at_mut(pp);
             let (g, rest) = rest.split_at_mut(pp);
             let (b, h) = rest.split_at_mut(pp);
@@ -259,11 +261,10 @@ impl Preprocessor {
                 let planes = [&mut r[d..d + n], &mut g[d..d + n], &mut b[d..d + n], &mut h[d..d + n]];
                 kernel.span(span.x, span.y, self.steps[i], planes);
             }
-        }
-        let p = self.frame.padded_size();
-        let planes = sampled.chunks_exact(pp).zip(copied.chunks_exact_mut(pp));
-        for (plane, (src, dst)) in planes.enumerate() {
-            quarter_turn(p, &self.tiles[plane / INPUT_CHANNELS], src, dst);
+            // Rotation i + 4 right away, while rotation i's planes are still in cache.
+            for (src, dst) in batch.chunks_exact(pp).zip(turned.chunks_exact_mut(pp)) {
+                quarter_turn(p, &self.tiles[i], src, dst);
+            }
         }
         Ok(())
     }
@@ -453,16 +454,64 @@ fn quarter_turn_tiles(p: usize, spans: &[PreSpan]) -> Vec<(u16, u16)> {
 }
 
 /// Writes the listed tiles of `dst`, the `P x P` plane `src` turned a quarter:
-/// `dst[qy][qx] = src[qx][P - qy]` for `qy >= 1`.
+/// `dst[qy][qx] = src[qx][P - qy]` for `qy >= 1`. Whole tiles below the first tile row go
+/// through 4 x 4 SSE transposes on x86_64 (a scalar transposed copy reads a new cache line
+/// per element and cost as much as the bilinear sampling it replaces); the rest, and other
+/// targets, element by element.
 fn quarter_turn(p: usize, tiles: &[(u16, u16)], src: &[f32], dst: &mut [f32]) {
     for &(row0, col0) in tiles {
         let (row0, col0) = (usize::from(row0), usize::from(col0));
-        let cols = col0..(col0 + TILE).min(p);
-        for qy in row0.max(1)..(row0 + TILE).min(p) {
-            let column = p - qy;
-            let out = &mut dst[qy * p + cols.start..qy * p + cols.end];
-            for (d, qx) in out.iter_mut().zip(cols.clone()) {
-                *d = src[qx * p + column];
+        #[cfg(target_arch = "x86_64")]
+        if row0 >= 1 && row0 + TILE <= p && col0 + TILE <= p {
+            quarter_tile_sse(p, row0, col0, src, dst);
+            continue;
+        }
+        quarter_tile_scalar(p, row0, col0, src, dst);
+    }
+}
+
+/// One tile of [`quarter_turn`], element by element (rows `qy >= 1` only).
+fn quarter_tile_scalar(p: usize, row0: usize, col0: usize, src: &[f32], dst: &mut [f32]) {
+    let cols = col0..(col0 + TILE).min(p);
+    for qy in row0.max(1)..(row0 + TILE).min(p) {
+        let column = p - qy;
+        let out = &mut dst[qy * p + cols.start..qy * p + cols.end];
+        for (d, qx) in out.iter_mut().zip(cols.clone()) {
+            *d = src[qx * p + column];
+        }
+    }
+}
+
+/// One whole tile of [`quarter_turn`] (`1 <= row0`, `row0 + TILE <= P`, `col0 + TILE <=
+/// P`) in 4 x 4 blocks: block rows `r..r+4`, columns `c..c+4` of `dst` are source rows
+/// `c..c+4`, columns `P-r-3..=P-r`, transposed and flipped.
+#[cfg(target_arch = "x86_64")]
+fn quarter_tile_sse(p: usize, row0: usize, col0: usize, src: &[f32], dst: &mut [f32]) {
+    use std::arch::x86_64::{
+        _mm_loadu_ps, _mm_movehl_ps, _mm_movelh_ps, _mm_storeu_ps, _mm_unpackhi_ps, _mm_unpacklo_ps,
+    };
+    for r in (row0..row0 + TILE).step_by(4) {
+        let first = p - r - 3;
+        for c in (col0..col0 + TILE).step_by(4) {
+            let rows: [&[f32]; 4] = std::array::from_fn(|k| &src[(c + k) * p + first..(c + k) * p + first + 4]);
+            // SAFETY: SSE is part of the x86_64 baseline; every load reads a 4-element
+            // slice taken (bounds checked) above, every store writes one taken just before.
+            unsafe {
+                let (v0, v1, v2, v3) = (
+                    _mm_loadu_ps(rows[0].as_ptr()),
+                    _mm_loadu_ps(rows[1].as_ptr()),
+                    _mm_loadu_ps(rows[2].as_ptr()),
+                    _mm_loadu_ps(rows[3].as_ptr()),
+                );
+                // Transpose: t_m holds column first + m of the four source rows.
+                let (a, b) = (_mm_unpacklo_ps(v0, v1), _mm_unpacklo_ps(v2, v3));
+                let (e, f) = (_mm_unpackhi_ps(v0, v1), _mm_unpackhi_ps(v2, v3));
+                let t = [_mm_movelh_ps(a, b), _mm_movehl_ps(b, a), _mm_movelh_ps(e, f), _mm_movehl_ps(f, e)];
+                // Destination row r + j reads source column P - r - j = first + 3 - j.
+                for (j, tj) in t.iter().rev().enumerate() {
+                    let out = &mut dst[(r + j) * p + c..(r + j) * p + c + 4];
+                    _mm_storeu_ps(out.as_mut_ptr(), *tj);
+                }
             }
         }
     }
@@ -614,6 +663,23 @@ mod tests {
         }
         // The parity test's tolerance against Python is 1e-4; this leaves room for f32.
         assert!(worst < 2e-5, "largest difference from the direct definition: {worst}");
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn sse_and_scalar_quarter_turns_are_the_same_copy() {
+        let p = 320;
+        let src: Vec<f32> = (0..p * p).map(|i| i as f32).collect();
+        let (mut a, mut b) = (vec![-1.0f32; p * p], vec![-1.0f32; p * p]);
+        for row0 in (TILE..p).step_by(TILE) {
+            for col0 in (0..p).step_by(TILE) {
+                quarter_tile_sse(p, row0, col0, &src, &mut a);
+                quarter_tile_scalar(p, row0, col0, &src, &mut b);
+            }
+        }
+        assert_eq!(a, b);
+        // And it is the quarter turn: dst[qy][qx] = src[qx][P - qy].
+        assert_eq!(a[17 * p + 5], src[5 * p + p - 17]);
     }
 
     #[cfg(target_arch = "x86_64")]
