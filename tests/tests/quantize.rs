@@ -92,3 +92,29 @@ fn a_quantised_model_declares_int8_keeps_its_contract_and_is_checked_on_other_fr
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("already int8"), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// The shipped int8 policy (docs/bench/quantize) is accepted as int8 and runs on a
+/// recorded frame through the cell's pipeline.
+#[test]
+fn the_shipped_int8_policy_is_accepted_and_runs() {
+    let model = repo_root().join("models/shipped/hpsg-binary-blocks10.int8.onnx");
+    let report = inspect(&model);
+    assert_eq!(report["accepted"], true);
+    assert_eq!(report["contract"]["precision"], "int8");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("q.png");
+    let o = hpsg()
+        .args(["model", "run"])
+        .arg(&model)
+        .arg("--frame")
+        .arg(repo_root().join("docs/bench/compare/frames/seed-0000"))
+        .args(["--depth-scale", "0.0001", "--out"])
+        .arg(&out)
+        .current_dir(repo_root())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(summary["best"]["q"].as_f64().unwrap().is_finite(), "{summary}");
+    assert!(out.is_file());
+}
