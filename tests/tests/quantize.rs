@@ -82,7 +82,8 @@ fn a_quantised_model_declares_int8_keeps_its_contract_and_is_checked_on_other_fr
     c["precision"] = "fp32".into();
     assert_eq!(c, a["contract"]);
 
-    // Refusals: the check frames are the calibration frames; the model is already int8.
+    // Refusals: the check frames are the calibration frames; the model is already int8;
+    // the output is the model itself.
     let o = quantize(&fp32, &cal);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("other frames than the calibration frames"));
@@ -91,6 +92,13 @@ fn a_quantised_model_declares_int8_keeps_its_contract_and_is_checked_on_other_fr
     let o = quantize(&int8, &chk);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("already int8"), "{}", String::from_utf8_lossy(&o.stderr));
+    let copy = dir.path().join("policy.int8.onnx");
+    std::fs::copy(&fp32, &copy).unwrap();
+    let before = std::fs::read(&copy).unwrap();
+    let o = quantize(&copy, &chk);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is the fp32 model itself"));
+    assert_eq!(std::fs::read(&copy).unwrap(), before, "the model was not touched");
 }
 
 /// The shipped int8 policy (docs/bench/quantize) is accepted as int8 and runs on a

@@ -136,6 +136,8 @@ pub struct QuantizeReport {
 
 pub fn quantize(a: QuantizeArgs) -> anyhow::Result<()> {
     ensure!(a.cycles >= 1, "--cycles must be at least 1");
+    let same_file = a.out.canonicalize().ok().is_some_and(|out| a.model.canonicalize().ok() == Some(out));
+    ensure!(!same_file, "--out {} is the fp32 model itself: write the int8 copy elsewhere", a.out.display());
     let calibration =
         Calibration::from_file(&a.calib).with_context(|| format!("loading calibration {}", a.calib.display()))?;
     let calib_manifest = FrameManifest::load(&a.calibration_frames)?;
