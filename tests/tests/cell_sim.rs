@@ -45,7 +45,12 @@ fn an_episode_on_the_twin_reports_the_simulators_ground_truth_and_stays_in_the_e
     assert!(r["frames"]["accepted"].as_u64().unwrap() >= n as u64, "{r}");
     let stages = r["stages"].as_array().unwrap();
     let infer = stages.iter().find(|s| s["stage"] == "infer").unwrap();
-    assert_eq!(infer["count"].as_u64().unwrap(), n as u64, "{infer}");
+    // One inference per attempt, plus one per cycle thrown away because a stage ran over
+    // its budget (a late plan never moves the arm; on a loaded machine a debug build's
+    // pose stage can pass its 20 ms): each such cycle has at least one budget miss.
+    let misses: u64 = stages.iter().map(|s| s["budget_misses"].as_u64().unwrap_or(0)).sum();
+    let inferred = infer["count"].as_u64().unwrap();
+    assert!(inferred >= n as u64 && inferred <= n as u64 + misses, "{n} attempts, stages {stages:?}");
     // The human report and a Q-map picture per attempt exist.
     assert!(dir.path().join("report.html").is_file());
     for a in attempts.iter().filter(|a| a["frame_sequence"].is_u64()) {
