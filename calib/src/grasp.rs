@@ -391,6 +391,16 @@ mod tests {
         assert_eq!(e.to_string(), "heightmap cell (5, 6) has no valid depth: its height is unknown");
         let e = grasp_target(&cal, &Heightmap::new(10), GraspAction { rotation: 0, row: 0, col: 0 }).unwrap_err();
         assert!(matches!(e, GraspError::HeightmapSize { expected: 224, got: 10 }));
+        // The right side but a short buffer (a hand-built heightmap): refused, not indexed.
+        let action = GraspAction { rotation: 0, row: 223, col: 223 };
+        let shorten: [fn(&mut Heightmap); 2] =
+            [|h| h.height.truncate(h.height.len() - 1), |h| h.valid.truncate(h.valid.len() - 1)];
+        for short in shorten {
+            let mut bad = flat(&cal, 0.0);
+            short(&mut bad);
+            let e = grasp_target(&cal, &bad, action).unwrap_err();
+            assert!(matches!(e, GraspError::HeightmapSize { expected: 224, got: 224 }), "{e}");
+        }
         let e = action_of(&cal, &top_down(Vector3::new(0.9, 0.0, 0.1), 0.0)).unwrap_err();
         assert!(matches!(e, GraspError::OutsideWorkspace { .. }));
     }
@@ -429,7 +439,9 @@ mod tests {
                     assert!((pre.translation.z - t.z - 0.12).abs() < 1e-9);
                     assert!(wrap_angle(yaw_of(&pre) - t.yaw).abs() < 1e-9);
                     let lift = robot.fk(&plan.lift) * cal.flange_from_tcp();
-                    assert!(lift.translation.z >= 0.25 - 1e-9);
+                    // Lift to the primitive's lift height, or the pre-grasp height above a
+                    // grasp that is already higher.
+                    assert!((lift.translation.z - 0.25f64.max(t.z + 0.12)).abs() < 1e-9, "{}", lift.translation.z);
                     assert!(plan.verdict.samples_checked > 100 && plan.verdict.min_clearance_m >= 0.0);
                     flips += plan.flipped as usize;
                     cal.envelope().check_tcp(&tcp).unwrap();
