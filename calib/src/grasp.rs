@@ -252,10 +252,10 @@ pub fn plan_grasp(
     let (own, other) = (at(yaw), at(twin));
     let (own_pre, other_pre) =
         (pre_grasp_of(cal, &own, current, primitive), pre_grasp_of(cal, &other, current, primitive));
-    // The twin goes first only when its pre-grasp is strictly nearer, or the own one has none.
+    // The twin goes first only when its pre-grasp is strictly nearer. (Without an own
+    // pre-grasp the own plan fails at once and the twin is planned next.)
     let twin_first = match (&own_pre, &other_pre) {
         (Ok(a), Ok(b)) => joint_distance_sq(b, current) < joint_distance_sq(a, current),
-        (Err(_), Ok(_)) => true,
         _ => false,
     };
     let plan = |at: &GraspCommand, pre| plan_yaw(cal, &guard, at, current, primitive, pre);
