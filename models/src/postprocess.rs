@@ -180,11 +180,11 @@ impl Postprocessor {
         let (s, l) = (self.frame.heightmap_size(), self.side);
         let ll = l * l;
         self.bounds.clear();
-        for (w, quad) in (0..ROTATIONS * ll).map(|w| (w, w % ll)) {
-            let (y0, x0) = (quad / l, quad % l);
+        for w in 0..ROTATIONS * ll {
+            // `w` is also the window's top-left output index (`rotation * L * L + y0 * L + x0`).
+            let (y0, x0) = ((w % ll) / l, w % l);
             if y0 + 1 < l && x0 + 1 < l && self.starts[w] < self.starts[w + 1] {
-                let b = w - quad + y0 * l + x0;
-                let m = raw[b].max(raw[b + 1]).max(raw[b + l]).max(raw[b + l + 1]);
+                let m = raw[w].max(raw[w + 1]).max(raw[w + l]).max(raw[w + l + 1]);
                 // NaN-only windows have no candidate (NaN never wins).
                 if !m.is_nan() {
                     self.bounds.push((m, w as u32));
