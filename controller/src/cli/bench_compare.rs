@@ -104,8 +104,13 @@ impl Percentiles {
             return None;
         }
         let d: Vec<Duration> = samples.iter().map(|&ms| Duration::from_secs_f64(ms.max(0.0) / 1e3)).collect();
-        let s = StageStats::from_samples(&d);
-        Some(Self { p50_ms: s.median_us / 1e3, p99_ms: s.p99_us / 1e3, max_ms: s.max_us / 1e3 })
+        Some(Self::of_durations(&d))
+    }
+
+    /// The percentiles of timed samples (HDR histogram, as every stage table here).
+    pub fn of_durations(samples: &[Duration]) -> Self {
+        let s = StageStats::from_samples(samples);
+        Self { p50_ms: s.median_us / 1e3, p99_ms: s.p99_us / 1e3, max_ms: s.max_us / 1e3 }
     }
 }
 

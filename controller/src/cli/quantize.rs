@@ -19,6 +19,7 @@
 //!
 //! Output: the model and `NAME.quantize.json` / `NAME.quantize.md` beside it.
 
+use crate::cli::bench_compare::Percentiles;
 use crate::cli::recorded::FrameManifest;
 use crate::cli::sim::repo_path;
 use anyhow::{Context, bail, ensure};
@@ -26,7 +27,6 @@ use clap::Args;
 use hpsg_calib::config::Calibration;
 use hpsg_calib::heightmap::Heightmap;
 use hpsg_models::Pipeline;
-use hpsg_models::bench::StageStats;
 use hpsg_models::contract::{ModelContract, Precision};
 use hpsg_models::runtime::RuntimeConfig;
 use hpsg_models::select::ScoredAction;
@@ -90,25 +90,11 @@ pub struct FrameAgreement {
     pub fp32_q_loss: Option<f32>,
 }
 
-/// p50 / p99 in milliseconds.
-#[derive(Debug, Clone, Copy, Serialize)]
-pub struct Millis {
-    pub p50_ms: f64,
-    pub p99_ms: f64,
-}
-
-impl Millis {
-    fn of(samples: &[Duration]) -> Self {
-        let s = StageStats::from_samples(samples);
-        Self { p50_ms: s.median_us / 1e3, p99_ms: s.p99_us / 1e3 }
-    }
-}
-
 /// One model's times on the greedy path.
 #[derive(Debug, Serialize)]
 pub struct ModelTimes {
-    pub ort: Millis,
-    pub pre_ort_post: Millis,
+    pub ort: Percentiles,
+    pub pre_ort_post: Percentiles,
 }
 
 /// `NAME.quantize.json`.
@@ -305,7 +291,10 @@ fn timings(
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let times = |ort: &[Duration], all: &[Duration]| ModelTimes { ort: Millis::of(ort), pre_ort_post: Millis::of(all) };
+    let times = |ort: &[Duration], all: &[Duration]| ModelTimes {
+        ort: Percentiles::of_durations(ort),
+        pre_ort_post: Percentiles::of_durations(all),
+    };
     Ok((times(&ort32, &all32), times(&ort8, &all8)))
 }
 
