@@ -30,7 +30,6 @@ use hpsg_hal::robotiq::Robotiq2f85;
 use hpsg_hal::ur::UrArm;
 use hpsg_models::Pipeline;
 use hpsg_models::contract::ModelKind;
-use hpsg_models::runtime::RuntimeConfig;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -137,7 +136,7 @@ pub fn run_cell(opts: &RunOptions) -> anyhow::Result<RunOutcome> {
     let calibration = Calibration::from_file(&opts.cell.calibration_path)
         .with_context(|| format!("loading calibration {}", opts.cell.calibration_path.display()))?;
     // Fault "model refused": the model is checked before anything moves.
-    let runtime = RuntimeConfig { intra_threads: file.policy.intra_threads, ..RuntimeConfig::default() };
+    let runtime = file.policy.runtime();
     // (Its errors name the model and the rule.)
     let pipeline = Pipeline::load(&opts.cell.model_path, ModelKind::Policy, &runtime)?;
     tracing::info!(model = %opts.cell.model_path.display(), "model accepted");

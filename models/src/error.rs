@@ -61,6 +61,9 @@ pub enum Rule {
     EmbeddedWeights,
     /// The graph's operators and weights are of the precision `hpsg.precision` declares.
     Precision,
+    /// Only for per-rotation runs (`RotationRuns::Pipelined`): every operator computes
+    /// each rotation from that rotation alone (see [`crate::onnx::per_rotation`]).
+    RotationsIndependent,
     /// ONNX Runtime accepts the graph and can build a session from it.
     RuntimeLoad,
     /// Running the model on the contract's input gives the contract's output shape.
@@ -92,6 +95,7 @@ impl Rule {
             Rule::FiniteWeights => "finite-weights",
             Rule::EmbeddedWeights => "embedded-weights",
             Rule::Precision => "precision",
+            Rule::RotationsIndependent => "rotations-independent",
             Rule::RuntimeLoad => "runtime-load",
             Rule::RuntimeOutputShape => "runtime-output-shape",
             Rule::RuntimeFiniteOutputs => "runtime-finite-outputs",
@@ -200,6 +204,13 @@ pub enum ModelError {
         /// Heightmap side.
         size: usize,
     },
+    /// The pipelined front end's pre-processing thread could not be started.
+    #[error("cannot start the pre-processing thread of the pipelined front end: {0}")]
+    WorkerSpawn(std::io::Error),
+    /// The pipelined front end's pre-processing thread has stopped; the pipeline cannot
+    /// run frames any more (load the model again).
+    #[error("the pre-processing thread of the pipelined front end has stopped")]
+    WorkerStopped,
     /// Invalid pipeline / bench / overlay configuration (a caller bug, reported, not panicked).
     #[error("invalid configuration: {0}")]
     Config(String),

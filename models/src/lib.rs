@@ -51,6 +51,7 @@ pub mod onnx;
 pub mod overlay;
 pub mod parity;
 pub mod pipeline;
+pub mod pipelined;
 pub mod postprocess;
 pub mod preprocess;
 pub mod qmaps;

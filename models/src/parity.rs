@@ -99,7 +99,11 @@ pub fn python_parity(python: &Path, model: &Path, hm: &Heightmap, workspace: &[b
         let mut p = Pipeline::load(model, ModelKind::Policy, &RuntimeConfig::default()).map_err(|e| e.to_string())?;
         p.set_workspace_mask(workspace).map_err(|e| e.to_string())?;
         p.infer(hm).map_err(|e| e.to_string())?;
-        let input_diff = max_diff("input batch", p.input_batch(), &read_f32(&out_dir.join("input.f32"))?)?;
+        let input_diff = max_diff(
+            "input batch",
+            p.input_batch().ok_or("the batched pipeline keeps its batch")?,
+            &read_f32(&out_dir.join("input.f32"))?,
+        )?;
         let python_q = read_f32(&out_dir.join("q.f32"))?;
         let q = p.qmaps().map_err(|e| e.to_string())?;
         let q_diff = max_diff("q maps", q.as_slice(), &python_q)?;

@@ -17,6 +17,9 @@
 //!                                         (exploration, fallback candidates, pictures)
 //! ```
 //!
+//! With [`RotationRuns::Pipelined`] the `pre` and `ort` lines become eight one-rotation
+//! runs fed by a worker thread ([`crate::pipelined`]); the results are the same numbers.
+//!
 //! A `Pipeline` is `Send` (move it to the perception thread) but not shareable across
 //! threads: ONNX Runtime's `Run` is not thread-safe, so `infer` takes `&mut self`.
 
@@ -25,20 +28,21 @@ use std::time::{Duration, Instant};
 
 use hpsg_calib::heightmap::Heightmap;
 
-use crate::contract::{ModelContract, ModelKind};
+use crate::contract::{ModelContract, ModelKind, ROTATIONS};
 use crate::error::ModelError;
+use crate::pipelined::PipelinedFront;
 use crate::postprocess::Postprocessor;
 use crate::preprocess::{Preprocessor, check_heightmap};
 use crate::qmaps::QMaps;
-use crate::runtime::{OrtRunner, RuntimeConfig};
+use crate::runtime::{OrtRunner, RotationRuns, RuntimeConfig};
 use crate::select::ScoredAction;
 
 /// Wall time of each stage of one [`Pipeline::infer_timed`] call.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct StageTimes {
-    /// Heightmap → input batch.
+    /// Heightmap → input batch (pipelined: the part of it the frame waits for).
     pub pre: Duration,
-    /// ONNX Runtime run.
+    /// ONNX Runtime run (pipelined: the eight runs together).
     pub ort: Duration,
     /// Output → masked Q maps.
     pub post: Duration,
@@ -56,9 +60,8 @@ pub struct Pipeline {
     contract: ModelContract,
     label: PathBuf,
     config: RuntimeConfig,
-    pre: Preprocessor,
+    front: Front,
     post: Postprocessor,
-    runner: OrtRunner,
     qmaps: QMaps,
     /// The last frame's network output and validity mask, from which `qmaps` is built
     /// when it is asked for after [`Pipeline::infer_best_timed`].
@@ -66,6 +69,14 @@ pub struct Pipeline {
     valid: Vec<bool>,
     /// Whether `qmaps` holds the maps of the last frame.
     maps_current: bool,
+}
+
+/// Pre-processing and ONNX Runtime, one of the two ways.
+enum Front {
+    /// The whole batch in one run (the pre-processor writes the runner's input).
+    Batched { pre: Box<Preprocessor>, runner: OrtRunner },
+    /// Eight runs fed by a worker thread.
+    Pipelined(PipelinedFront),
 }
 
 impl std::fmt::Debug for Pipeline {
@@ -113,12 +124,27 @@ impl Pipeline {
         let refused = |violation| ModelError::Refused { path: label.to_owned(), violation };
         let model = crate::onnx::decode(bytes).map_err(refused)?;
         let contract = crate::onnx::validate_model(&model, expected_kind).map_err(refused)?;
-        drop(model);
         let pre = Preprocessor::from_contract(&contract).map_err(refused)?;
         let post = Postprocessor::from_contract(&contract).map_err(refused)?;
-        let mut runner = OrtRunner::new(bytes, &contract, config, label)?;
-        pre.prepare(runner.input_mut())?;
-        runner.probe_output_shape(&contract)?;
+        let front = match config.rotation_runs {
+            RotationRuns::Batched => {
+                let mut runner = OrtRunner::new(bytes, &contract, ROTATIONS, config, label)?;
+                pre.prepare(runner.input_mut())?;
+                runner.probe_output_shape()?;
+                Front::Batched { pre: Box::new(pre), runner }
+            }
+            RotationRuns::Pipelined => {
+                let split = crate::onnx::per_rotation::per_rotation_graph(&model).map_err(refused)?;
+                let mut runner =
+                    OrtRunner::new(&crate::onnx::encode(&split), &contract, crate::pipelined::PAIR, config, label)?;
+                for rotation in runner.input_mut().chunks_exact_mut(pre.rotation_len()) {
+                    pre.prepare_rotation(rotation)?;
+                }
+                runner.probe_output_shape()?;
+                Front::Pipelined(PipelinedFront::start(pre, runner, &contract, label)?)
+            }
+        };
+        drop(model);
         let cells = contract.heightmap_size * contract.heightmap_size;
         let mut pipeline = Self {
             qmaps: QMaps::new(contract.heightmap_size),
@@ -128,9 +154,8 @@ impl Pipeline {
             contract,
             label: label.to_owned(),
             config: config.clone(),
-            pre,
+            front,
             post,
-            runner,
         };
         // Warm-up on an empty scene: the first runs size the arena and settle the kernels.
         let empty = Heightmap::new(pipeline.contract.heightmap_size);
@@ -194,29 +219,34 @@ impl Pipeline {
         Ok((StageTimes { pre, ort, post: t.elapsed() }, best))
     }
 
-    /// Pre-processing and the ONNX Runtime run; keeps the output and the validity mask.
+    /// Pre-processing and the ONNX Runtime run(s); keeps the output and the validity mask.
     fn pre_and_ort(&mut self, hm: &Heightmap) -> Result<(Duration, Duration), ModelError> {
         // Validate once up front so that a bad heightmap never leaves a half-written batch.
         check_heightmap(hm, self.contract.heightmap_size)?;
-        let t0 = Instant::now();
-        self.pre.write(hm, self.runner.input_mut())?;
-        let t1 = Instant::now();
-        let raw = &mut self.raw;
-        self.runner.run(|out| {
-            if out.len() == raw.len() {
-                raw.copy_from_slice(out);
-                Ok(())
-            } else {
-                Err(ModelError::Config(format!(
-                    "network output has {} values, the contract's [8,1,L,L] has {}",
-                    out.len(),
-                    raw.len()
-                )))
+        let times = match &mut self.front {
+            Front::Batched { pre, runner } => {
+                let t0 = Instant::now();
+                pre.write(hm, runner.input_mut())?;
+                let t1 = Instant::now();
+                let raw = &mut self.raw;
+                runner.run(|out| {
+                    if out.len() == raw.len() {
+                        raw.copy_from_slice(out);
+                        Ok(())
+                    } else {
+                        Err(ModelError::Config(format!(
+                            "network output has {} values, the contract's [8,1,L,L] has {}",
+                            out.len(),
+                            raw.len()
+                        )))
+                    }
+                })??;
+                (t1 - t0, t1.elapsed())
             }
-        })??;
-        let t2 = Instant::now();
+            Front::Pipelined(front) => front.run(hm, &mut self.raw)?,
+        };
         self.valid.copy_from_slice(&hm.valid);
-        Ok((t1 - t0, t2 - t1))
+        Ok(times)
     }
 
     /// The Q maps of the last frame (built now if the last call was
@@ -229,8 +259,13 @@ impl Pipeline {
         Ok(&self.qmaps)
     }
 
-    /// The input batch of the last call, `[8][4][P][P]` (for diagnostics and parity tests).
-    pub fn input_batch(&mut self) -> &[f32] {
-        self.runner.input_mut()
+    /// The input batch of the last call, `[8][4][P][P]` (for diagnostics and parity
+    /// tests); `None` when the rotations are pipelined (they live in eight tensors that
+    /// move between threads).
+    pub fn input_batch(&mut self) -> Option<&[f32]> {
+        match &mut self.front {
+            Front::Batched { runner, .. } => Some(runner.input_mut()),
+            Front::Pipelined(_) => None,
+        }
     }
 }

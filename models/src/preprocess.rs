@@ -240,7 +240,54 @@ impl Preprocessor {
     pub fn write(&mut self, hm: &Heightmap, out: &mut [f32]) -> Result<(), ModelError> {
         self.check_out(out)?;
         self.load(hm)?;
+        let rotation_len = self.rotation_len();
+        let (sampled, copied) = out.split_at_mut(SAMPLED * rotation_len);
+        let rotations = sampled.chunks_exact_mut(rotation_len).zip(copied.chunks_exact_mut(rotation_len));
+        for (i, (rotation, turned)) in rotations.enumerate() {
+            self.write_pair(i, rotation, turned)?;
+        }
+        Ok(())
+    }
+
+    /// Elements of one rotation's input, `4 * P * P`.
+    pub(crate) fn rotation_len(&self) -> usize {
+        INPUT_CHANNELS * self.frame.padded_size().pow(2)
+    }
+
+    /// [`Self::prepare`] for one rotation's `[4, P, P]` input (length [`Self::rotation_len`]).
+    pub(crate) fn prepare_rotation(&self, out: &mut [f32]) -> Result<(), ModelError> {
+        if out.len() != self.rotation_len() {
+            return Err(ModelError::Config(format!(
+                "rotation input buffer has {} elements, the contract's [4,P,P] needs {}",
+                out.len(),
+                self.rotation_len()
+            )));
+        }
         let pp = self.frame.padded_size().pow(2);
+        for (k, plane) in out.chunks_exact_mut(pp).enumerate() {
+            plane.fill(self.offset[k]);
+        }
+        Ok(())
+    }
+
+    /// Packs `hm` for the next [`Self::write_pair`] calls (validates it first).
+    pub(crate) fn load_for_pairs(&mut self, hm: &Heightmap) -> Result<(), HeightmapError> {
+        self.load(hm)
+    }
+
+    /// Rotations `i` and `i + 4` (`i < 4`) of the heightmap last loaded, into two
+    /// prepared `[4, P, P]` buffers: rotation `i` is sampled, rotation `i + 4` copied from
+    /// it while its planes are still in cache.
+    pub(crate) fn write_pair(&self, i: usize, rotation: &mut [f32], turned: &mut [f32]) -> Result<(), ModelError> {
+        let pp = self.frame.padded_size().pow(2);
+        let len = self.rotation_len();
+        if i >= SAMPLED || rotation.len() != len || turned.len() != len {
+            return Err(ModelError::Config(format!(
+                "rotation pair {i} (of {SAMPLED}) into buffers of {} and {} elements, [4,P,P] needs {len}",
+                rotation.len(),
+                turned.len()
+            )));
+        }
         let kernel = Kernel {
             src: &self.src,
             stride: self.src_stride,
@@ -249,22 +296,17 @@ impl Preprocessor {
             offset: self.offset,
         };
         let p = self.frame.padded_size();
-        let (sampled, copied) = out.split_at_mut(SAMPLED * INPUT_CHANNELS * pp);
-        let rotations = sampled.chunks_exact_mut(INPUT_CHANNELS * pp).zip(copied.chunks_exact_mut(INPUT_CHANNELS * pp));
-        for (i, (batch, turned)) in rotations.enumerate() {
-            let (r, rest) = batch.split_at_mut(pp);
-            let (g, rest) = rest.split_at_mut(pp);
-            let (b, h) = rest.split_at_mut(pp);
-            let (start, end) = self.ranges[i];
-            for span in &self.spans[start..end] {
-                let (d, n) = (span.dst as usize, span.len as usize);
-                let planes = [&mut r[d..d + n], &mut g[d..d + n], &mut b[d..d + n], &mut h[d..d + n]];
-                kernel.span(span.x, span.y, self.steps[i], planes);
-            }
-            // Rotation i + 4 right away, while rotation i's planes are still in cache.
-            for (src, dst) in batch.chunks_exact(pp).zip(turned.chunks_exact_mut(pp)) {
-                quarter_turn(p, &self.tiles[i], src, dst);
-            }
+        let (r, rest) = rotation.split_at_mut(pp);
+        let (g, rest) = rest.split_at_mut(pp);
+        let (b, h) = rest.split_at_mut(pp);
+        let (start, end) = self.ranges[i];
+        for span in &self.spans[start..end] {
+            let (d, n) = (span.dst as usize, span.len as usize);
+            let planes = [&mut r[d..d + n], &mut g[d..d + n], &mut b[d..d + n], &mut h[d..d + n]];
+            kernel.span(span.x, span.y, self.steps[i], planes);
+        }
+        for (src, dst) in rotation.chunks_exact(pp).zip(turned.chunks_exact_mut(pp)) {
+            quarter_turn(p, &self.tiles[i], src, dst);
         }
         Ok(())
     }

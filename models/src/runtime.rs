@@ -60,6 +60,49 @@ pub const DYLIB_ENV: &str = "ORT_DYLIB_PATH";
 /// The library path baked in at compile time (from `.cargo/config.toml`), if any.
 pub const BUILD_TIME_DYLIB: Option<&str> = option_env!("ORT_DYLIB_PATH");
 
+/// How the 8 rotations of a frame go through ONNX Runtime.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RotationRuns {
+    /// One run of the whole `[8, 4, P, P]` batch, pre-processed before it on the caller's
+    /// thread. One thread besides ONNX Runtime's own.
+    #[default]
+    Batched,
+    /// Eight runs of one rotation each, in the order the pre-processing makes them; a
+    /// worker thread pre-processes the next rotations while ONNX Runtime runs this one
+    /// ([`crate::pipelined`]). Needs a graph whose rotations are independent (rule
+    /// `rotations-independent`), and a second core to pay off.
+    Pipelined,
+}
+
+impl RotationRuns {
+    /// The configuration spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RotationRuns::Batched => "batched",
+            RotationRuns::Pipelined => "pipelined",
+        }
+    }
+}
+
+impl std::str::FromStr for RotationRuns {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "batched" => Ok(RotationRuns::Batched),
+            "pipelined" => Ok(RotationRuns::Pipelined),
+            other => Err(format!("`{other}` is not a rotation-runs mode (batched or pipelined)")),
+        }
+    }
+}
+
+impl std::fmt::Display for RotationRuns {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// Session settings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RuntimeConfig {
@@ -71,11 +114,19 @@ pub struct RuntimeConfig {
     pub warmup_runs: usize,
     /// Let idle pool threads spin (lower latency, burns CPU). Default off.
     pub intra_op_spinning: bool,
+    /// One batched run per frame, or eight pipelined ones. Default batched.
+    pub rotation_runs: RotationRuns,
 }
 
 impl Default for RuntimeConfig {
     fn default() -> Self {
-        Self { intra_threads: 1, dylib_path: None, warmup_runs: 2, intra_op_spinning: false }
+        Self {
+            intra_threads: 1,
+            dylib_path: None,
+            warmup_runs: 2,
+            intra_op_spinning: false,
+            rotation_runs: RotationRuns::Batched,
+        }
     }
 }
 
@@ -138,19 +189,23 @@ pub fn environment(explicit_dylib: Option<&Path>) -> Result<Environment, ModelEr
     Ok(env)
 }
 
-/// A session with its preallocated input and output, for one contract.
+/// A session with its preallocated input and output, for one contract: the whole batch
+/// (`[8, 4, P, P]` in, `[8, 1, L, L]` out) or, for the per-rotation graph, one rotation.
 pub(crate) struct OrtRunner {
     session: Session,
     options: RunOptions<HasSelectedOutputs>,
     input: Tensor<f32>,
+    output_shape: [usize; 4],
     label: PathBuf,
 }
 
 impl OrtRunner {
-    /// Builds the session from model bytes already checked against `contract`.
+    /// Builds the session from model bytes already checked against `contract`, for
+    /// batches of `rotations` (8, or 1 for the per-rotation graph).
     pub(crate) fn new(
         bytes: &[u8],
         contract: &ModelContract,
+        rotations: usize,
         cfg: &RuntimeConfig,
         label: &Path,
     ) -> Result<Self, ModelError> {
@@ -168,14 +223,15 @@ impl OrtRunner {
             let label = label.to_owned();
             move |error| ModelError::Runtime { path: label, action, error }
         };
-        let allocator = Allocator::default();
-        let input = Tensor::<f32>::new(&allocator, contract.input_shape()).map_err(rt("allocate the input tensor"))?;
-        let output =
-            Tensor::<f32>::new(&allocator, contract.output_shape()).map_err(rt("allocate the output tensor"))?;
+        let [_, channels, p, _] = contract.input_shape();
+        let [_, one, l, _] = contract.output_shape();
+        let output_shape = [rotations, one, l, l];
+        let input = new_tensor([rotations, channels, p, p]).map_err(rt("allocate the input tensor"))?;
+        let output = new_tensor(output_shape).map_err(rt("allocate the output tensor"))?;
         let options = RunOptions::new()
             .map_err(rt("create run options"))?
             .with_outputs(OutputSelector::default().preallocate(contract.output_name.clone(), output));
-        Ok(Self { session, options, input, label: label.to_owned() })
+        Ok(Self { session, options, input, output_shape, label: label.to_owned() })
     }
 
     /// The input batch, written in place by pre-processing.
@@ -183,19 +239,44 @@ impl OrtRunner {
         self.input.extract_tensor_mut().1
     }
 
-    /// Runs the model and hands the output values to `f` (no copy, no allocation).
+    /// Runs the model on its own input and hands the output values to `f` (no copy, no
+    /// allocation).
     pub(crate) fn run<R>(&mut self, f: impl FnOnce(&[f32]) -> R) -> Result<R, ModelError> {
-        let outputs = self
-            .session
-            .run_with_options(ort::inputs![&self.input], &self.options)
-            .map_err(|error| ModelError::Runtime { path: self.label.clone(), action: "run inference", error })?;
-        let (_, data) = outputs[0].try_extract_tensor::<f32>().map_err(|error| ModelError::Runtime {
-            path: self.label.clone(),
-            action: "read the output tensor",
-            error,
-        })?;
-        Ok(f(data))
+        let Self { session, options, input, label, .. } = self;
+        run_session(session, options, input, label, f)
     }
+
+    /// [`Self::run`] on another input tensor of the same shape (the pipelined front end's
+    /// per-rotation tensors).
+    pub(crate) fn run_on<R>(&mut self, input: &Tensor<f32>, f: impl FnOnce(&[f32]) -> R) -> Result<R, ModelError> {
+        let Self { session, options, label, .. } = self;
+        run_session(session, options, input, label, f)
+    }
+}
+
+/// A float32 tensor of `shape` in ONNX Runtime's default CPU allocator.
+pub(crate) fn new_tensor(shape: [usize; 4]) -> ort::Result<Tensor<f32>> {
+    Tensor::<f32>::new(&Allocator::default(), shape)
+}
+
+fn run_session<R>(
+    session: &mut Session,
+    options: &RunOptions<HasSelectedOutputs>,
+    input: &Tensor<f32>,
+    label: &Path,
+    f: impl FnOnce(&[f32]) -> R,
+) -> Result<R, ModelError> {
+    let outputs = session.run_with_options(ort::inputs![input], options).map_err(|error| ModelError::Runtime {
+        path: label.to_owned(),
+        action: "run inference",
+        error,
+    })?;
+    let (_, data) = outputs[0].try_extract_tensor::<f32>().map_err(|error| ModelError::Runtime {
+        path: label.to_owned(),
+        action: "read the output tensor",
+        error,
+    })?;
+    Ok(f(data))
 }
 
 impl OrtRunner {
@@ -203,7 +284,7 @@ impl OrtRunner {
     /// with the contract's (rule `runtime-output-shape`) and to check its values are finite
     /// (rule `runtime-finite-outputs`); with the preallocated output a
     /// mismatch would only surface as an opaque run error. Load time only: it allocates.
-    pub(crate) fn probe_output_shape(&mut self, contract: &ModelContract) -> Result<(), ModelError> {
+    pub(crate) fn probe_output_shape(&mut self) -> Result<(), ModelError> {
         let refused = |detail: String, rule| ModelError::Refused {
             path: self.label.clone(),
             violation: ContractViolation::new(rule, detail),
@@ -212,12 +293,12 @@ impl OrtRunner {
             Ok(o) => o,
             Err(e) => {
                 return Err(refused(
-                    format!("ONNX Runtime cannot run the graph on a [8,4,P,P] input: {e}"),
+                    format!("ONNX Runtime cannot run the graph on a [{},4,P,P] input: {e}", self.output_shape[0]),
                     Rule::RuntimeLoad,
                 ));
             }
         };
-        let expected: Vec<i64> = contract.output_shape().iter().map(|&d| d as i64).collect();
+        let expected: Vec<i64> = self.output_shape.iter().map(|&d| d as i64).collect();
         let (found, values): (Vec<i64>, &[f32]) = match outputs[0].try_extract_tensor::<f32>() {
             Ok((shape, values)) => (shape.to_vec(), values),
             Err(e) => return Err(refused(format!("the output is not a float32 tensor: {e}"), Rule::ElementType)),

@@ -21,6 +21,7 @@ use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
 use hpsg_models::prelude::*;
 use hpsg_models::reference::reference_model_bytes;
+use hpsg_models::runtime::RotationRuns;
 use hpsg_models::synthetic::blocks_heightmap;
 
 // ---- Rust allocations ---------------------------------------------------------------
@@ -169,9 +170,9 @@ fn reset_histogram() {
 
 const CALLS: u64 = 20;
 
-fn measure(threads: usize) {
+fn measure(threads: usize, rotation_runs: RotationRuns) {
     let bytes = reference_model_bytes(4, &ReferenceNetConfig::default()).unwrap();
-    let cfg = RuntimeConfig { intra_threads: threads, ..RuntimeConfig::default() };
+    let cfg = RuntimeConfig { intra_threads: threads, rotation_runs, ..RuntimeConfig::default() };
     let before_load = counts();
     let mut p = Pipeline::from_bytes(&bytes, Path::new("<alloc>"), ModelKind::Policy, &cfg).unwrap();
     let after_load = counts();
@@ -216,7 +217,7 @@ fn measure(threads: usize) {
     let native_bytes = end.c_bytes - start.c_bytes;
     let native_frees = (end.c_frees - start.c_frees) - rust_frees;
     eprintln!(
-        "intra_threads={threads}: per call (infer + argmax + select + 4 candidates): Rust allocations {:.1}, \
+        "intra_threads={threads}, {rotation_runs}: per call (infer + argmax + select + 4 candidates): Rust allocations {:.1}, \
          frees {:.1}; ONNX Runtime (C/C++) mallocs {:.1} ({:.0} bytes), frees {:.1}; size histogram (bucket start, count over {CALLS} calls): {:?}",
         rust as f64 / CALLS as f64,
         rust_frees as f64 / CALLS as f64,
@@ -231,7 +232,11 @@ fn measure(threads: usize) {
     // at 1 thread, ~75 at 2 threads, 16-511 bytes each). A lost preallocation, arena or
     // memory pattern would add tensor-sized allocations and more of them: bound both.
     // The thread pool's share varies a little with scheduling, hence the wide margin there.
-    let per_call_bound = if threads == 1 { 40 } else { 160 };
+    let runs_per_call = match rotation_runs {
+        RotationRuns::Batched => 1,
+        RotationRuns::Pipelined => 4,
+    };
+    let per_call_bound = runs_per_call * if threads == 1 { 40 } else { 160 };
     assert!(native <= per_call_bound * CALLS, "ONNX Runtime allocates {native} times in {CALLS} calls");
     let largest = histogram().last().map_or(0, |&(bucket, _)| bucket);
     assert!(largest < 4096, "an allocation of >= {largest} bytes per call: a tensor is being allocated per run");
@@ -243,6 +248,8 @@ fn measure(threads: usize) {
 
 #[test]
 fn steady_state_allocates_nothing() {
-    measure(1);
-    measure(2);
+    measure(1, RotationRuns::Batched);
+    measure(2, RotationRuns::Batched);
+    // The worker thread's allocations count too (the counters are process-wide).
+    measure(1, RotationRuns::Pipelined);
 }

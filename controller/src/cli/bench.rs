@@ -21,7 +21,6 @@ use hpsg_calib::config::Calibration;
 use hpsg_hal::link::{LinkOptions, RemoteDevices};
 use hpsg_models::Pipeline;
 use hpsg_models::contract::ModelKind;
-use hpsg_models::runtime::RuntimeConfig;
 use serde::Serialize;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -128,7 +127,7 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
     let file = &cell.file;
     let calibration = Calibration::from_file(&cell.calibration_path)
         .with_context(|| format!("loading calibration {}", cell.calibration_path.display()))?;
-    let runtime = RuntimeConfig { intra_threads: file.policy.intra_threads, ..RuntimeConfig::default() };
+    let runtime = file.policy.runtime();
     let pipeline = Pipeline::load(&cell.model_path, ModelKind::Policy, &runtime)?;
     let mut camera = file.camera.clone();
     // The twin and its device link: held for the whole run, closed at the end (the twin

@@ -31,7 +31,7 @@ use hpsg_hal::frame::monotonic_now_ns;
 use hpsg_models::Pipeline;
 use hpsg_models::bench::StageStats;
 use hpsg_models::contract::ModelKind;
-use hpsg_models::runtime::RuntimeConfig;
+use hpsg_models::runtime::RotationRuns;
 use hpsg_models::select::GraspAction;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -65,6 +65,11 @@ pub struct CompareArgs {
     /// The Python interpreter with numpy, OpenCV and onnxruntime (default: the set-up's venv).
     #[arg(long)]
     pub python: Option<PathBuf>,
+    /// Override the cell's `policy.rotation_runs`: `batched` (one ORT run, one thread
+    /// besides ORT's, like the Python side) or `pipelined` (eight runs, pre-processing on a
+    /// second thread).
+    #[arg(long)]
+    pub rotation_runs: Option<RotationRuns>,
     /// Output folder.
     #[arg(long, default_value = "runs/bench-compare")]
     pub out: PathBuf,
@@ -122,6 +127,8 @@ pub struct CompareReport {
     pub frame_count: usize,
     pub cycles: u32,
     pub threads: usize,
+    /// How the Rust side ran the rotations (pipelined: one more thread, for pre-processing).
+    pub rotation_runs: RotationRuns,
     pub cpus: usize,
     pub loadavg_before: Option<f64>,
     pub python_implementation: String,
@@ -129,6 +136,9 @@ pub struct CompareReport {
     pub rows: Vec<CompareRow>,
     /// Rust frame_to_grasp p99 / Rust infer p99 (issue target: <= 1.15).
     pub rust_overhead_p99: f64,
+    /// p50 / p99 / max over cycles of (frame_to_grasp - infer) of the same cycle: what the
+    /// loop adds to ONNX Runtime, without the runtime's own jitter.
+    pub rust_added: Option<Percentiles>,
     /// Python frame_to_grasp p99 / Rust frame_to_grasp p99 (issue target: >= 4).
     pub speedup_p99: f64,
     pub speedup_p50: f64,
@@ -148,6 +158,9 @@ pub fn compare(a: CompareArgs) -> anyhow::Result<ExitCode> {
     let mut cell = CellConfig::load(&a.cell.clone().unwrap_or_else(default_cell))?;
     if let Some(m) = &a.model {
         cell.model_path.clone_from(m);
+    }
+    if let Some(runs) = a.rotation_runs {
+        cell.file.policy.rotation_runs = runs;
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let frames_dir = match &a.frames {
@@ -189,7 +202,7 @@ fn rust_side(
     let file = &cell.file;
     let calibration = Calibration::from_file(&cell.calibration_path)
         .with_context(|| format!("loading calibration {}", cell.calibration_path.display()))?;
-    let runtime = RuntimeConfig { intra_threads: file.policy.intra_threads, ..RuntimeConfig::default() };
+    let runtime = file.policy.runtime();
     let pipeline = Pipeline::load(&cell.model_path, ModelKind::Policy, &runtime)?;
     let mut frames = manifest.frames(frames_dir)?;
     // A private service name: nothing publishes on it; frames come from memory.
@@ -302,11 +315,15 @@ fn build_report(
         frame_count: manifest.frames.len(),
         cycles: a.cycles,
         threads,
+        rotation_runs: cell.file.policy.rotation_runs,
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
         loadavg_before,
         python_implementation: python.implementation,
         python_versions: python.versions,
         rust_overhead_p99: rf.p99_ms / ri.p99_ms,
+        rust_added: Percentiles::of_ms(
+            &rust.iter().map(|ms| ms[Stage::FrameToGrasp.index()] - ms[Stage::Infer.index()]).collect::<Vec<_>>(),
+        ),
         speedup_p99: f2g.ratio_p99.unwrap_or(f64::NAN),
         speedup_p50: f2g.ratio_p50.unwrap_or(f64::NAN),
         argmax_same: same,
@@ -322,7 +339,7 @@ fn markdown(r: &CompareReport) -> String {
     let mut s = format!(
         "# Perception: the Rust loop and a VPG-style Python pipeline\n\n\
          Model `{}`, {} recorded frames ({}), {} timed cycles per side, {} ONNX Runtime thread(s), \
-         {} CPUs, load average before {}. Python: {} ({}).\n\n\
+         Rust rotations {}, {} CPUs, load average before {}. Python: {} ({}).\n\n\
          | stage | Rust p50 ms | Rust p99 ms | Rust max ms | Python p50 ms | Python p99 ms | Python max ms | Python/Rust p50 | Python/Rust p99 |\n\
          |---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
         r.model,
@@ -330,6 +347,10 @@ fn markdown(r: &CompareReport) -> String {
         r.frames,
         r.cycles,
         r.threads,
+        match r.rotation_runs {
+            RotationRuns::Batched => "batched (one run; no thread besides ORT's and the caller's)",
+            RotationRuns::Pipelined => "pipelined (eight runs; one more thread pre-processes while ORT runs)",
+        },
         r.cpus,
         r.loadavg_before.map_or("?".to_owned(), |l| format!("{l:.2}")),
         r.python_implementation,
@@ -350,13 +371,21 @@ fn markdown(r: &CompareReport) -> String {
         );
     }
     s += &format!(
-        "\n- **Rust frame → grasp p99 / ORT p99: {:.2}×** (target ≤ 1.15×).\n\
+        "\n- **Rust frame → grasp p99 / ORT p99: {:.2}×** (target ≤ 1.15×). Per cycle, the loop adds \
+         {} ms to ORT at p50, {} ms at p99 (frame → grasp − infer of the same cycle).\n\
          - **Python / Rust frame → grasp: {:.1}× at p50, {:.1}× at p99** (target ≥ 4× at p99).\n\
          - Same argmax on {} of {} frames ({} within one cell, same yaw): OpenCV's 5-bit \
          interpolation weights and VPG's two-step post-processing move near-ties.\n\
          - Rust `frame_to_grasp` runs from validation to the planned grasp (IK included); \
          Python's from the heightmap to the pose (no IK). Rust `validate` has no Python counterpart.\n",
-        r.rust_overhead_p99, r.speedup_p50, r.speedup_p99, r.argmax_same, r.frame_count, r.argmax_within_one_cell,
+        r.rust_overhead_p99,
+        cell(r.rust_added, |p| p.p50_ms),
+        cell(r.rust_added, |p| p.p99_ms),
+        r.speedup_p50,
+        r.speedup_p99,
+        r.argmax_same,
+        r.frame_count,
+        r.argmax_within_one_cell,
     );
     s
 }

@@ -12,7 +12,6 @@ use hpsg_calib::config::Calibration;
 use hpsg_calib::projection::HeightmapProjector;
 use hpsg_models::Pipeline;
 use hpsg_models::contract::ModelKind;
-use hpsg_models::runtime::RuntimeConfig;
 use serde::Serialize;
 
 use crate::config::{CellConfig, DeviceConfig};
@@ -45,7 +44,7 @@ pub fn run(cmd: CellCmd) -> anyhow::Result<std::process::ExitCode> {
         .context("precomputing the heightmap projection")?
         .new_heightmap()
         .size;
-    let runtime = RuntimeConfig { intra_threads: cell.file.policy.intra_threads, ..RuntimeConfig::default() };
+    let runtime = cell.file.policy.runtime();
     let pipeline = Pipeline::load(&cell.model_path, ModelKind::Policy, &runtime)
         .with_context(|| format!("{}: model {}", file.display(), cell.model_path.display()))?;
     let contract = pipeline.contract().clone();

@@ -202,7 +202,8 @@ fn write_batches(p: &mut Pipeline, maps: &[Heightmap], names: &[String], dir: &P
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     for (hm, name) in maps.iter().zip(names) {
         p.infer(hm).with_context(|| format!("pre-processing calibration frame {name}"))?;
-        let bytes: Vec<u8> = p.input_batch().iter().flat_map(|v| v.to_le_bytes()).collect();
+        let batch = p.input_batch().context("the calibration pipeline must run batched to keep its input batch")?;
+        let bytes: Vec<u8> = batch.iter().flat_map(|v| v.to_le_bytes()).collect();
         let path = dir.join(format!("{name}.f32"));
         std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
     }

@@ -9,6 +9,7 @@ pub mod real;
 
 use anyhow::{Context, bail, ensure};
 use hpsg_hal::devices::GraspPrimitiveConfig;
+use hpsg_models::runtime::{RotationRuns, RuntimeConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -142,6 +143,10 @@ impl StageBudgets {
 pub struct PolicyConfig {
     /// ONNX Runtime intra-op threads.
     pub intra_threads: usize,
+    /// `batched` (one run of the 8 rotations, pre-processed before it) or `pipelined`
+    /// (eight one-rotation runs, pre-processed on a second thread while the runs go; same
+    /// numbers, needs a second core). See `hpsg_models::pipelined`.
+    pub rotation_runs: RotationRuns,
     /// Exploration probability (0 for evaluation and production).
     pub epsilon: f64,
     /// Seed of the exploration RNG.
@@ -150,7 +155,18 @@ pub struct PolicyConfig {
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        Self { intra_threads: 2, epsilon: 0.0, seed: 0 }
+        Self { intra_threads: 2, rotation_runs: RotationRuns::Batched, epsilon: 0.0, seed: 0 }
+    }
+}
+
+impl PolicyConfig {
+    /// The ONNX Runtime settings this section asks for.
+    pub fn runtime(&self) -> RuntimeConfig {
+        RuntimeConfig {
+            intra_threads: self.intra_threads,
+            rotation_runs: self.rotation_runs,
+            ..RuntimeConfig::default()
+        }
     }
 }
 

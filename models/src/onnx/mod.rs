@@ -11,6 +11,7 @@
 //! file written by another tool (the trainer stamps burn-onnx output with the contract)
 //! changes only what the edit changes.
 
+pub mod per_rotation;
 pub mod proto;
 
 /// The protobuf decode error (prost's), under the name the hand-written codec used.

@@ -1,0 +1,88 @@
+//! The pipelined front end (`RotationRuns::Pipelined`: eight one-rotation runs fed by a
+//! worker thread) gives the batched front end's numbers, refuses graphs whose rotations
+//! might not be independent, and survives bad frames.
+
+use std::path::{Path, PathBuf};
+
+use hpsg_models::prelude::*;
+use hpsg_models::reference::reference_model;
+use hpsg_models::runtime::RotationRuns;
+use hpsg_models::synthetic::blocks_heightmap;
+
+fn config(rotation_runs: RotationRuns) -> RuntimeConfig {
+    RuntimeConfig { rotation_runs, ..RuntimeConfig::default() }
+}
+
+fn shipped(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("shipped").join(name)
+}
+
+/// Q maps and the greedy choice of both front ends on the same frames.
+fn assert_same_numbers(batched: &mut Pipeline, pipelined: &mut Pipeline, what: &str) {
+    for (blocks, seed) in [(10, 5), (3, 99), (20, 7), (0, 1)] {
+        let hm = blocks_heightmap(224, blocks, seed);
+        let want = batched.infer(&hm).unwrap().clone();
+        let got = pipelined.infer(&hm).unwrap();
+        assert_eq!(got, &want, "{what}: Q maps of scene ({blocks} blocks, seed {seed})");
+        let (times, best) = pipelined.infer_best_timed(&hm).unwrap();
+        assert_eq!(best, argmax(want.view()), "{what}: greedy choice, scene ({blocks}, {seed})");
+        assert!(times.ort > std::time::Duration::ZERO && times.pre > std::time::Duration::ZERO);
+    }
+}
+
+#[test]
+fn pipelined_runs_give_the_batched_numbers() {
+    for name in ["hpsg-binary-blocks10.onnx", "hpsg-binary-blocks10.int8.onnx"] {
+        let path = shipped(name);
+        let mut batched = Pipeline::load(&path, ModelKind::Policy, &config(RotationRuns::Batched)).unwrap();
+        let mut pipelined = Pipeline::load(&path, ModelKind::Policy, &config(RotationRuns::Pipelined)).unwrap();
+        assert_eq!(pipelined.config().rotation_runs, RotationRuns::Pipelined);
+        assert!(pipelined.input_batch().is_none());
+        assert_same_numbers(&mut batched, &mut pipelined, name);
+    }
+    let bytes = hpsg_models::onnx::encode(&reference_model(11, &ReferenceNetConfig::default()).unwrap());
+    let label = Path::new("<memory:reference-11>");
+    let mut batched = Pipeline::from_bytes(&bytes, label, ModelKind::Policy, &config(RotationRuns::Batched)).unwrap();
+    let mut pipelined =
+        Pipeline::from_bytes(&bytes, label, ModelKind::Policy, &config(RotationRuns::Pipelined)).unwrap();
+    assert_same_numbers(&mut batched, &mut pipelined, "reference model");
+}
+
+#[test]
+fn a_graph_with_an_operator_outside_the_per_element_set_is_refused_only_when_pipelined() {
+    // Softplus is elementwise, so the graph is fine batched, but it is not in the set the
+    // per-rotation proof knows, and the pipelined load must say so rather than guess.
+    let mut model = reference_model(3, &ReferenceNetConfig::default()).unwrap();
+    let graph = model.graph.as_mut().unwrap();
+    let relu = graph.node.iter_mut().find(|n| n.op_type() == "Relu").expect("the reference net has a Relu");
+    relu.op_type = Some("Softplus".to_owned());
+    relu.name = Some("soft".to_owned());
+    let bytes = hpsg_models::onnx::encode(&model);
+    let label = Path::new("<memory:softplus>");
+    Pipeline::from_bytes(&bytes, label, ModelKind::Policy, &config(RotationRuns::Batched)).expect("batched is fine");
+    let err = Pipeline::from_bytes(&bytes, label, ModelKind::Policy, &config(RotationRuns::Pipelined)).unwrap_err();
+    assert_eq!(err.rule(), Some(Rule::RotationsIndependent), "{err}");
+    assert!(err.to_string().contains("`soft` is a `Softplus`"), "{err}");
+}
+
+#[test]
+fn a_bad_frame_is_refused_and_the_next_good_one_runs() {
+    let mut p =
+        Pipeline::load(&shipped("hpsg-binary-blocks10.onnx"), ModelKind::Policy, &config(RotationRuns::Pipelined))
+            .unwrap();
+    let good = blocks_heightmap(224, 10, 5);
+    let want = p.infer(&good).unwrap().clone();
+    let err = p.infer(&blocks_heightmap(200, 10, 5)).unwrap_err();
+    assert!(matches!(err, ModelError::Heightmap(_)), "{err}");
+    let mut short = blocks_heightmap(224, 10, 5);
+    short.height.pop();
+    assert!(matches!(p.infer(&short).unwrap_err(), ModelError::Heightmap(_)));
+    assert_eq!(p.infer(&good).unwrap(), &want, "the pipeline runs on after refused frames");
+    // Loading and dropping pipelines starts and joins their workers.
+    for _ in 0..3 {
+        drop(p);
+        p = Pipeline::load(&shipped("hpsg-binary-blocks10.onnx"), ModelKind::Policy, &config(RotationRuns::Pipelined))
+            .unwrap();
+    }
+    assert_eq!(p.infer(&good).unwrap(), &want);
+}
