@@ -6,6 +6,8 @@
 //! motion_priority = 70       # ... of the motion thread
 //! perception_cpus = [1]      # CPU affinity of the perception thread
 //! motion_cpus = [0]
+//! preprocess_cpus = [0]      # ... of the pre-processing worker (policy.rotation_runs =
+//!                            # "pipelined"; it takes the perception thread's priority)
 //! lock_memory = true         # mlockall(MCL_CURRENT | MCL_FUTURE): no page faults later
 //! prefault_stack_kib = 256   # touch this much of each real-time thread's stack at start
 //! required = false           # true: a refused setting stops the start (error)
@@ -34,6 +36,10 @@ pub struct RealtimeConfig {
     pub perception_cpus: Option<Vec<usize>>,
     #[serde(default)]
     pub motion_cpus: Option<Vec<usize>>,
+    /// Affinity of the pipelined front end's pre-processing worker (it runs at the
+    /// perception thread's priority, which waits for it).
+    #[serde(default)]
+    pub preprocess_cpus: Option<Vec<usize>>,
     #[serde(default)]
     pub lock_memory: bool,
     #[serde(default)]
@@ -49,6 +55,8 @@ pub struct RealtimeConfig {
 pub enum RtThread {
     Perception,
     Motion,
+    /// The pipelined front end's worker (`hpsg_models::Pipeline::run_on_worker`).
+    Preprocess,
 }
 
 /// What happened to one setting.
@@ -83,7 +91,11 @@ impl RealtimeConfig {
                 return Err(format!("realtime.{name} = {p}: SCHED_FIFO priorities are 1..=99"));
             }
         }
-        for (name, cpus) in [("perception_cpus", &self.perception_cpus), ("motion_cpus", &self.motion_cpus)] {
+        for (name, cpus) in [
+            ("perception_cpus", &self.perception_cpus),
+            ("motion_cpus", &self.motion_cpus),
+            ("preprocess_cpus", &self.preprocess_cpus),
+        ] {
             if let Some(c) = cpus {
                 if c.is_empty() {
                     return Err(format!("realtime.{name} is empty: leave it out for no affinity"));
@@ -115,6 +127,7 @@ impl RealtimeConfig {
             && self.motion_priority.is_none()
             && self.perception_cpus.is_none()
             && self.motion_cpus.is_none()
+            && self.preprocess_cpus.is_none()
             && !self.lock_memory
             && self.prefault_stack_kib == 0
     }
@@ -139,6 +152,7 @@ impl RealtimeConfig {
         let (priority, cpus) = match thread {
             RtThread::Perception => (self.perception_priority, &self.perception_cpus),
             RtThread::Motion => (self.motion_priority, &self.motion_cpus),
+            RtThread::Preprocess => (self.perception_priority, &self.preprocess_cpus),
         };
         let name: &'static str = thread.into();
         let mut out = Vec::new();
@@ -156,6 +170,21 @@ impl RealtimeConfig {
             ));
         }
         self.finish(out)
+    }
+
+    /// The [`RtThread::Preprocess`] settings, applied on `pipeline`'s pre-processing worker
+    /// (call from the perception thread, after its own settings). A batched pipeline has
+    /// no worker: then `preprocess_cpus`, if set, is refused with that reason.
+    pub fn apply_preprocess_worker(&self, pipeline: &mut hpsg_models::Pipeline) -> anyhow::Result<Vec<RtOutcome>> {
+        let rt = self.clone();
+        match pipeline.run_on_worker(move || rt.apply_thread(RtThread::Preprocess))? {
+            Some(outcomes) => Ok(outcomes?),
+            None if self.preprocess_cpus.is_some() => Ok(self.finish(vec![refused(
+                "preprocess_cpus",
+                "policy.rotation_runs is batched: there is no pre-processing worker to pin".to_owned(),
+            )])?),
+            None => Ok(Vec::new()),
+        }
     }
 
     /// Logs every outcome; with `required`, the first refusal is the error.
@@ -307,6 +336,37 @@ mod tests {
         assert!(matches!(&out[0], RtOutcome::Applied { setting, .. } if setting == "perception_cpus"), "{out:?}");
         assert!(matches!(&out[1], RtOutcome::Applied { setting, .. } if setting == "perception.prefault_stack_kib"));
         assert_eq!(cpu, 0);
+    }
+
+    fn shipped_pipeline(rotation_runs: hpsg_models::runtime::RotationRuns) -> hpsg_models::Pipeline {
+        let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/shipped/reference-fcn.onnx");
+        let runtime = hpsg_models::runtime::RuntimeConfig { rotation_runs, ..Default::default() };
+        hpsg_models::Pipeline::load(&model, hpsg_models::contract::ModelKind::Policy, &runtime).unwrap()
+    }
+
+    #[test]
+    fn the_preprocess_worker_is_pinned_on_its_own_thread_or_the_setting_is_refused() {
+        use hpsg_models::runtime::RotationRuns;
+        let cfg = RealtimeConfig { preprocess_cpus: Some(vec![0]), ..Default::default() };
+        let mut pipelined = shipped_pipeline(RotationRuns::Pipelined);
+        let out = cfg.apply_preprocess_worker(&mut pipelined).unwrap();
+        assert!(matches!(&out[..], [RtOutcome::Applied { setting, .. }] if setting == "preprocess_cpus"), "{out:?}");
+        // SAFETY: sched_getcpu has no memory effects.
+        let cpu = pipelined.run_on_worker(|| unsafe { libc::sched_getcpu() }).unwrap();
+        assert_eq!(cpu, Some(0), "the worker runs on the CPU it was pinned to");
+
+        let mut batched = shipped_pipeline(RotationRuns::Batched);
+        let out = cfg.apply_preprocess_worker(&mut batched).unwrap();
+        match &out[..] {
+            [RtOutcome::Refused { setting, reason }] => {
+                assert_eq!(setting, "preprocess_cpus");
+                assert!(reason.contains("batched"), "{reason}");
+            }
+            other => panic!("{other:?}"),
+        }
+        let required = RealtimeConfig { required: true, ..cfg };
+        assert!(required.apply_preprocess_worker(&mut batched).is_err());
+        assert!(RealtimeConfig::default().apply_preprocess_worker(&mut batched).unwrap().is_empty());
     }
 
     #[test]

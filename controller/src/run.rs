@@ -241,8 +241,13 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
     let perception = std::thread::Builder::new()
         .name("perception".into())
         .spawn(move || -> PerceptionExit {
-            if let Err(e) = realtime.apply_thread(RtThread::Perception) {
-                let _ = ready_tx.send(Err(e.into()));
+            let mut pipeline = pipeline;
+            let applied = realtime
+                .apply_thread(RtThread::Perception)
+                .map_err(anyhow::Error::from)
+                .and_then(|_| realtime.apply_preprocess_worker(&mut pipeline));
+            if let Err(e) = applied {
+                let _ = ready_tx.send(Err(e));
                 return PerceptionExit { stages: Vec::new(), frames: FrameStats::default() };
             }
             let mut p = match Perception::for_cell(&cam, budgets, seed, calibration, primitive, pipeline) {

@@ -62,6 +62,10 @@
 //!    session), `runtime-output-shape` (the warm-up run's output is exactly
 //!    `hpsg.output.shape`), `runtime-finite-outputs` (and every value of it, on the empty
 //!    scene, is finite).
+//! 8. Only when the loader is asked for pipelined rotation runs
+//!    ([`crate::runtime::RotationRuns::Pipelined`]): `rotations-independent`, every operator
+//!    of the graph computes each rotation from that rotation alone (see
+//!    [`crate::onnx::per_rotation`]); then rule 7 runs again on the per-rotation session.
 //!
 //! The geometry conventions (what rotation `i` means, how the image is rotated) are in
 //! [`crate::rotation`]; the normalisation formula is in [`crate::preprocess`].

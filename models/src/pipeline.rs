@@ -17,8 +17,8 @@
 //!                                         (exploration, fallback candidates, pictures)
 //! ```
 //!
-//! With [`RotationRuns::Pipelined`] the `pre` and `ort` lines become eight one-rotation
-//! runs fed by a worker thread ([`crate::pipelined`]); the results are the same numbers.
+//! With [`RotationRuns::Pipelined`] the `pre` and `ort` lines become four runs of a
+//! rotation pair each, fed by a worker thread ([`crate::pipelined`]); the results are the same numbers.
 //!
 //! A `Pipeline` is `Send` (move it to the perception thread) but not shareable across
 //! threads: ONNX Runtime's `Run` is not thread-safe, so `infer` takes `&mut self`.
@@ -42,7 +42,7 @@ use crate::select::ScoredAction;
 pub struct StageTimes {
     /// Heightmap → input batch (pipelined: the part of it the frame waits for).
     pub pre: Duration,
-    /// ONNX Runtime run (pipelined: the eight runs together).
+    /// ONNX Runtime run (pipelined: the four runs together).
     pub ort: Duration,
     /// Output → masked Q maps.
     pub post: Duration,
@@ -75,7 +75,7 @@ pub struct Pipeline {
 enum Front {
     /// The whole batch in one run (the pre-processor writes the runner's input).
     Batched { pre: Box<Preprocessor>, runner: OrtRunner },
-    /// Eight runs fed by a worker thread.
+    /// Four runs fed by a worker thread.
     Pipelined(PipelinedFront),
 }
 
@@ -259,8 +259,29 @@ impl Pipeline {
         Ok(&self.qmaps)
     }
 
+    /// How the rotations go through ONNX Runtime.
+    pub fn rotation_runs(&self) -> RotationRuns {
+        match self.front {
+            Front::Batched { .. } => RotationRuns::Batched,
+            Front::Pipelined(_) => RotationRuns::Pipelined,
+        }
+    }
+
+    /// Runs `f` on the pipelined front end's worker thread and returns its result; `None`
+    /// when the rotations are batched (there is no worker). For set-up (real-time
+    /// scheduling of the worker); it allocates.
+    pub fn run_on_worker<R: Send + 'static>(
+        &mut self,
+        f: impl FnOnce() -> R + Send + 'static,
+    ) -> Result<Option<R>, ModelError> {
+        match &mut self.front {
+            Front::Batched { .. } => Ok(None),
+            Front::Pipelined(front) => front.run_on_worker(f).map(Some),
+        }
+    }
+
     /// The input batch of the last call, `[8][4][P][P]` (for diagnostics and parity
-    /// tests); `None` when the rotations are pipelined (they live in eight tensors that
+    /// tests); `None` when the rotations are pipelined (they live in four tensors that
     /// move between threads).
     pub fn input_batch(&mut self) -> Option<&[f32]> {
         match &mut self.front {

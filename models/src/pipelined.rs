@@ -38,13 +38,15 @@
 //! tensors are all home and the next frame starts clean. A worker that is gone (it ran
 //! into an error it cannot report, or the thread could not be started) makes every call
 //! fail with [`ModelError::WorkerStopped`]; nothing is left half-written, because the
-//! output is only read when all eight runs succeeded.
+//! output is only read when all four runs succeeded.
 //!
 //! # Scheduling
 //!
 //! The worker is created when the model is loaded and inherits that thread's scheduling
-//! policy and CPU affinity (see `controller::realtime`: load the model before pinning the
-//! perception thread to one core, or pin the two to different cores).
+//! policy and CPU affinity. The controller then gives it its own settings through
+//! [`crate::Pipeline::run_on_worker`] (`[realtime] preprocess_cpus`, and the perception
+//! thread's priority: the perception thread waits for it, so it must not be preempted by
+//! anything the perception thread would not be).
 
 use std::path::Path;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
@@ -70,6 +72,8 @@ enum ToWorker {
     Frame(Box<Heightmap>),
     /// Pair `i`'s tensor, back from its run.
     Give(usize, Tensor<f32>),
+    /// Run this on the worker thread (scheduling settings; set-up only, it allocates).
+    Call(Box<dyn FnOnce() + Send>),
     /// End the thread.
     Stop,
 }
@@ -85,7 +89,7 @@ enum FromWorker {
 /// Messages in flight per direction and frame: the tensors and one frame message.
 const CHANNEL_SLOTS: usize = PAIRS + 1;
 
-/// The per-rotation session and the worker that feeds it.
+/// The rotation-pair session and the worker that feeds it.
 pub(crate) struct PipelinedFront {
     runner: OrtRunner,
     to_worker: SyncSender<ToWorker>,
@@ -181,6 +185,23 @@ impl PipelinedFront {
     }
 }
 
+impl PipelinedFront {
+    /// Runs `f` on the worker thread between frames and returns its result (the caller
+    /// applies the cell's real-time settings to the worker this way). Allocates: set-up
+    /// only.
+    pub(crate) fn run_on_worker<R: Send + 'static>(
+        &mut self,
+        f: impl FnOnce() -> R + Send + 'static,
+    ) -> Result<R, ModelError> {
+        let (tx, rx) = sync_channel(1);
+        let call = Box::new(move || {
+            let _ = tx.send(f());
+        });
+        self.to_worker.send(ToWorker::Call(call)).map_err(|_| ModelError::WorkerStopped)?;
+        rx.recv().map_err(|_| ModelError::WorkerStopped)
+    }
+}
+
 impl Drop for PipelinedFront {
     fn drop(&mut self) {
         // A worker that is already gone cannot receive; either way it ends, and is joined.
@@ -212,6 +233,7 @@ fn serve(
                     return;
                 }
             }
+            ToWorker::Call(f) => f(),
             ToWorker::Stop => return,
         }
     }

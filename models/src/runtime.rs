@@ -68,8 +68,8 @@ pub enum RotationRuns {
     /// thread. One thread besides ONNX Runtime's own.
     #[default]
     Batched,
-    /// Eight runs of one rotation each, in the order the pre-processing makes them; a
-    /// worker thread pre-processes the next rotations while ONNX Runtime runs this one
+    /// Four runs of a rotation pair each, in the order the pre-processing makes them; a
+    /// worker thread pre-processes the next pairs while ONNX Runtime runs this one
     /// ([`crate::pipelined`]). Needs a graph whose rotations are independent (rule
     /// `rotations-independent`), and a second core to pay off.
     Pipelined,
@@ -114,7 +114,7 @@ pub struct RuntimeConfig {
     pub warmup_runs: usize,
     /// Let idle pool threads spin (lower latency, burns CPU). Default off.
     pub intra_op_spinning: bool,
-    /// One batched run per frame, or eight pipelined ones. Default batched.
+    /// One batched run per frame, or four pipelined ones. Default batched.
     pub rotation_runs: RotationRuns,
 }
 
@@ -190,7 +190,7 @@ pub fn environment(explicit_dylib: Option<&Path>) -> Result<Environment, ModelEr
 }
 
 /// A session with its preallocated input and output, for one contract: the whole batch
-/// (`[8, 4, P, P]` in, `[8, 1, L, L]` out) or, for the per-rotation graph, one rotation.
+/// (`[8, 4, P, P]` in, `[8, 1, L, L]` out) or, for the per-rotation graph, a pair.
 pub(crate) struct OrtRunner {
     session: Session,
     options: RunOptions<HasSelectedOutputs>,
@@ -201,7 +201,7 @@ pub(crate) struct OrtRunner {
 
 impl OrtRunner {
     /// Builds the session from model bytes already checked against `contract`, for
-    /// batches of `rotations` (8, or 1 for the per-rotation graph).
+    /// batches of `rotations` (8, or 2 for the per-rotation graph).
     pub(crate) fn new(
         bytes: &[u8],
         contract: &ModelContract,
@@ -247,7 +247,7 @@ impl OrtRunner {
     }
 
     /// [`Self::run`] on another input tensor of the same shape (the pipelined front end's
-    /// per-rotation tensors).
+    /// rotation-pair tensors).
     pub(crate) fn run_on<R>(&mut self, input: &Tensor<f32>, f: impl FnOnce(&[f32]) -> R) -> Result<R, ModelError> {
         let Self { session, options, label, .. } = self;
         run_session(session, options, input, label, f)

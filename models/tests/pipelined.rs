@@ -1,5 +1,5 @@
-//! The pipelined front end (`RotationRuns::Pipelined`: eight one-rotation runs fed by a
-//! worker thread) gives the batched front end's numbers, refuses graphs whose rotations
+//! The pipelined front end (`RotationRuns::Pipelined`: four runs of a rotation pair,
+//! fed by a worker thread) gives the batched front end's numbers, refuses graphs whose rotations
 //! might not be independent, and survives bad frames.
 
 use std::path::{Path, PathBuf};
@@ -85,4 +85,24 @@ fn a_bad_frame_is_refused_and_the_next_good_one_runs() {
             .unwrap();
     }
     assert_eq!(p.infer(&good).unwrap(), &want);
+}
+
+#[test]
+fn set_up_code_runs_on_the_worker_thread_and_only_when_pipelined() {
+    let path = shipped("hpsg-binary-blocks10.onnx");
+    let mut pipelined = Pipeline::load(&path, ModelKind::Policy, &config(RotationRuns::Pipelined)).unwrap();
+    assert_eq!(pipelined.rotation_runs(), RotationRuns::Pipelined);
+    let caller = std::thread::current().id();
+    let (id, name) = pipelined
+        .run_on_worker(|| (std::thread::current().id(), std::thread::current().name().map(str::to_owned)))
+        .unwrap()
+        .expect("a pipelined pipeline has a worker");
+    assert_ne!(id, caller);
+    assert_eq!(name.as_deref(), Some("hpsg-pre"));
+    // The worker still serves frames afterwards.
+    pipelined.infer(&blocks_heightmap(224, 10, 5)).unwrap();
+
+    let mut batched = Pipeline::load(&path, ModelKind::Policy, &config(RotationRuns::Batched)).unwrap();
+    assert_eq!(batched.rotation_runs(), RotationRuns::Batched);
+    assert_eq!(batched.run_on_worker(|| 1).unwrap(), None);
 }

@@ -128,7 +128,7 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
     let calibration = Calibration::from_file(&cell.calibration_path)
         .with_context(|| format!("loading calibration {}", cell.calibration_path.display()))?;
     let runtime = file.policy.runtime();
-    let pipeline = Pipeline::load(&cell.model_path, ModelKind::Policy, &runtime)?;
+    let mut pipeline = Pipeline::load(&cell.model_path, ModelKind::Policy, &runtime)?;
     let mut camera = file.camera.clone();
     // The twin and its device link: held for the whole run, closed at the end (the twin
     // then exits).
@@ -161,6 +161,7 @@ fn perception(a: PerceptionArgs) -> anyhow::Result<ExitCode> {
         };
         realtime.extend(rt.apply_process()?);
         realtime.extend(rt.apply_thread(crate::realtime::RtThread::Perception)?);
+        realtime.extend(rt.apply_preprocess_worker(&mut pipeline)?);
     }
     let stop_load = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let load: Vec<_> = (0..a.load)

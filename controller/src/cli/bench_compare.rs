@@ -66,8 +66,8 @@ pub struct CompareArgs {
     #[arg(long)]
     pub python: Option<PathBuf>,
     /// Override the cell's `policy.rotation_runs`: `batched` (one ORT run, one thread
-    /// besides ORT's, like the Python side) or `pipelined` (eight runs, pre-processing on a
-    /// second thread).
+    /// besides ORT's, like the Python side) or `pipelined` (four runs of a rotation
+    /// pair, pre-processing on a second thread).
     #[arg(long)]
     pub rotation_runs: Option<RotationRuns>,
     /// Output folder.
@@ -349,7 +349,8 @@ fn markdown(r: &CompareReport) -> String {
         r.threads,
         match r.rotation_runs {
             RotationRuns::Batched => "batched (one run; no thread besides ORT's and the caller's)",
-            RotationRuns::Pipelined => "pipelined (eight runs; one more thread pre-processes while ORT runs)",
+            RotationRuns::Pipelined =>
+                "pipelined (four runs of a rotation pair; one more thread pre-processes while ORT runs)",
         },
         r.cpus,
         r.loadavg_before.map_or("?".to_owned(), |l| format!("{l:.2}")),

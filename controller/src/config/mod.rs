@@ -144,7 +144,7 @@ pub struct PolicyConfig {
     /// ONNX Runtime intra-op threads.
     pub intra_threads: usize,
     /// `batched` (one run of the 8 rotations, pre-processed before it) or `pipelined`
-    /// (eight one-rotation runs, pre-processed on a second thread while the runs go; same
+    /// (four runs of a rotation pair, pre-processed on a second thread while the runs go; same
     /// numbers, needs a second core). See `hpsg_models::pipelined`.
     pub rotation_runs: RotationRuns,
     /// Exploration probability (0 for evaluation and production).

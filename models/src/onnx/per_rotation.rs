@@ -1,11 +1,11 @@
-//! The per-rotation form of a model: the same graph, run on one rotation at a time.
+//! The per-rotation form of a model: the same graph, run on a few rotations at a time.
 //!
 //! The contract's graph takes the whole `[8, 4, P, P]` batch. A fully convolutional
-//! network treats the 8 rotations independently, so running it 8 times on `[1, 4, P, P]`
-//! gives the same numbers (ONNX Runtime's CPU kernels compute each batch element alone;
+//! network treats the 8 rotations independently, so running it 4 times on `[2, 4, P, P]`
+//! (or 8 times on `[1, 4, P, P]`) gives the same numbers (ONNX Runtime's CPU kernels compute each batch element alone;
 //! `tests/pipelined.rs` checks equality on twin frames). The pipelined front end
-//! ([`crate::pipelined`]) uses that to pre-process rotation `k + 1` while ONNX Runtime runs
-//! rotation `k`.
+//! ([`crate::pipelined`]) uses that to pre-process the next rotations while ONNX Runtime
+//! runs these.
 //!
 //! [`per_rotation_graph`] proves the independence from the graph before it rewrites
 //! anything: every node of the main graph must be an operator that computes each batch
@@ -13,7 +13,7 @@
 //! `Gather`, `Concat`, a reduction or a function call could mix rotations or depend on the
 //! batch size, so a graph with one is refused, naming the node. Elementwise binary
 //! operators are allowed: a constant operand with a batch axis of 8 would broadcast a
-//! one-rotation input back to 8, and the loader's output-shape probe of the per-rotation
+//! two-rotation input back to 8, and the loader's output-shape probe of the per-rotation
 //! session (rule `runtime-output-shape`) refuses that.
 //!
 //! The rewrite declares the first axis of the graph's input and output symbolic
