@@ -33,6 +33,30 @@ use hpsg_models::contract::ModelKind;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+/// Which pictures a run writes into its report folder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Pictures {
+    /// A Q-map overlay per attempt (~120 kB each) and each episode's front view.
+    All,
+    /// Only each episode's front view (the twin's, ~15 kB): what long evaluations keep.
+    /// Per-attempt overlays of a 300-episode Table II cell are ~3.5 GB.
+    Episodes,
+    /// None.
+    None,
+}
+
+impl Pictures {
+    /// Whether each attempt's Q-map overlay is drawn.
+    pub fn attempts(self) -> bool {
+        self == Pictures::All
+    }
+
+    /// Whether each episode's front view is saved.
+    pub fn episodes(self) -> bool {
+        self != Pictures::None
+    }
+}
+
 /// What `run_cell` needs beyond the cell file.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -46,8 +70,8 @@ pub struct RunOptions {
     pub out_dir: PathBuf,
     /// Ask the device for ground truth (the twin can; a real cell cannot).
     pub truth: bool,
-    /// Write a Q-map overlay PNG per attempt.
-    pub pictures: bool,
+    /// Which pictures go into the report folder.
+    pub pictures: Pictures,
     /// Show a progress bar (off in tests and when stderr is not a terminal).
     pub progress: bool,
     /// Grasps from the twin's scripted ground-truth policy instead of the model.
@@ -237,7 +261,7 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
     let cam = file.camera.clone();
     let budgets = file.budgets_ms;
     let seed = file.policy.seed;
-    let pictures = opts.pictures.then(|| opts.out_dir.clone());
+    let pictures = opts.pictures.attempts().then(|| opts.out_dir.clone());
     let perception = std::thread::Builder::new()
         .name("perception".into())
         .spawn(move || -> PerceptionExit {
@@ -301,7 +325,7 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
         None
     };
     let bar = progress.clone();
-    let pictures_on = opts.pictures;
+    let pictures_on = opts.pictures.attempts();
     let journal = std::rc::Rc::new(std::cell::RefCell::new(
         Journal::open(&opts.out_dir)
             .with_context(|| format!("opening the run journal in {}", opts.out_dir.display()))?,
@@ -330,7 +354,7 @@ fn drive<A: Arm + Send + 'static, G: Gripper + Send + 'static>(
         oracle: opts.oracle,
         planner: Some(planner),
         interrupt: std::sync::Arc::clone(&interrupt),
-        picture_dir: opts.pictures.then(|| opts.out_dir.clone()),
+        picture_dir: opts.pictures.episodes().then(|| opts.out_dir.clone()),
         on_attempt: Box::new(move |a: &AttemptRecord| {
             if let Err(e) = attempt_journal.borrow_mut().append(&JournalEntry::Attempt(a)) {
                 tracing::warn!("journal {}: {e}", journal_path.display());

@@ -208,7 +208,9 @@ fn an_episode_on_a_folder_of_meshes_runs_through_the_cell() {
 fn an_episode_on_each_cross_domain_scene_runs_through_the_cell() {
     for scenario in ["blocks30", "dexnet", "daily"] {
         let dir = tempfile::tempdir().unwrap();
-        let out = sim(&["--scenario", scenario, "--max-attempts", "2", "--seed", "4", "--no-pictures"], dir.path());
+        // `--pictures episodes`, as the Table II evaluations run: the front view, no overlays.
+        let out =
+            sim(&["--scenario", scenario, "--max-attempts", "2", "--seed", "4", "--pictures", "episodes"], dir.path());
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(out.status.success(), "{scenario}: {stderr}");
         let r = read_report(dir.path());
@@ -218,6 +220,14 @@ fn an_episode_on_each_cross_domain_scene_runs_through_the_cell() {
         assert_eq!(episode["objects_at_start"], want, "{scenario}: {episode}");
         assert_eq!(r["attempts"].as_array().unwrap().len(), 2, "{scenario}: {r}");
         assert_eq!(r["safety"]["envelope_refusals"], 0, "{scenario}");
+        assert!(dir.path().join("episode-000-front.png").is_file(), "{scenario}: the front view is kept");
+        let overlays: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter_map(|e| e.ok()?.file_name().into_string().ok())
+            .filter(|n| n.starts_with("frame-"))
+            .collect();
+        assert!(overlays.is_empty(), "{scenario}: no per-attempt overlays, found {overlays:?}");
+        assert!(r["attempts"].as_array().unwrap().iter().all(|a| a["picture"].is_null()), "{scenario}: {r}");
     }
 }
 

@@ -5,7 +5,7 @@
 
 use crate::config::CellConfig;
 use crate::config::DeviceConfig;
-use crate::run::{DeviceChoice, RunOptions, StopScope, require_sim, run_cell};
+use crate::run::{DeviceChoice, Pictures, RunOptions, StopScope, require_sim, run_cell};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use std::io::{BufRead, BufReader};
@@ -65,7 +65,11 @@ pub struct SimArgs {
     /// Report directory (default: runs/sim-<unix time>).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// No per-attempt Q-map pictures.
+    /// Pictures in the report folder: per-attempt Q-map overlays and episode front views
+    /// (`all`), front views only (`episodes`, for long evaluations), or `none`.
+    #[arg(long, value_enum, default_value_t = Pictures::All)]
+    pub pictures: Pictures,
+    /// The same as `--pictures none` (and it wins over `--pictures`).
     #[arg(long)]
     pub no_pictures: bool,
     /// Where grasps come from.
@@ -307,7 +311,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         out_dir: args.out.unwrap_or_else(|| default_out("sim")),
         truth: true,
-        pictures: !args.no_pictures,
+        pictures: if args.no_pictures { Pictures::None } else { args.pictures },
         progress: args.episodes > 1 && std::io::IsTerminal::is_terminal(&std::io::stderr()),
         oracle: args.policy == GraspSource::Oracle,
         stop_scope: args.stop_scope,
@@ -337,7 +341,7 @@ pub fn run_real(args: RunArgs) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         out_dir: args.out.unwrap_or_else(|| default_out("run")),
         truth: args.truth,
-        pictures: true,
+        pictures: Pictures::All,
         progress: args.episodes > 1 && std::io::IsTerminal::is_terminal(&std::io::stderr()),
         oracle: false,
         // A real cell that stops stays stopped.

@@ -127,6 +127,9 @@ pub(crate) fn controller_options(max_attempts: Option<u32>) -> Vec<String> {
     // A cluttered scene that stops the arm twice ends its episode (recorded as a fault),
     // not the evaluation of hundreds.
     args.extend(["--stop-scope".to_string(), "episode".to_string()]);
+    // Each episode's front view, not a Q-map overlay per attempt: those are ~300 MB per 25
+    // blocks30 episodes, and a whole Table II (~30 GB) filled the disk of a workstation.
+    args.extend(["--pictures".to_string(), "episodes".to_string()]);
     args
 }
 
