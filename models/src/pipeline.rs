@@ -243,14 +243,25 @@ impl Pipeline {
                 })??;
                 (t1 - t0, t1.elapsed())
             }
-            Front::Pipelined(front) => front.run(hm, &mut self.raw)?,
+            Front::Pipelined(front) => match front.run(hm, &mut self.raw) {
+                Ok(times) => times,
+                Err(e) => {
+                    // Some pairs' outputs may already be in `raw`: a frame that failed
+                    // half-way must not come back as maps. Masked everywhere, it offers no
+                    // grasp until the next good frame.
+                    self.valid.fill(false);
+                    self.maps_current = false;
+                    return Err(e);
+                }
+            },
         };
         self.valid.copy_from_slice(&hm.valid);
         Ok(times)
     }
 
     /// The Q maps of the last frame (built now if the last call was
-    /// [`Self::infer_best_timed`]; before any frame: all masked).
+    /// [`Self::infer_best_timed`]; before any frame, and after a pipelined frame that
+    /// failed half-way: all masked).
     pub fn qmaps(&mut self) -> Result<&QMaps, ModelError> {
         if !self.maps_current {
             self.post.run(&self.raw, &self.valid, &mut self.qmaps)?;
