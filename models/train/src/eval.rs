@@ -127,9 +127,6 @@ pub(crate) fn controller_options(max_attempts: Option<u32>) -> Vec<String> {
     // A cluttered scene that stops the arm twice ends its episode (recorded as a fault),
     // not the evaluation of hundreds.
     args.extend(["--stop-scope".to_string(), "episode".to_string()]);
-    // Each episode's front view, not a Q-map overlay per attempt: those are ~300 MB per 25
-    // blocks30 episodes, and a whole Table II (~30 GB) filled the disk of a workstation.
-    args.extend(["--pictures".to_string(), "episodes".to_string()]);
     args
 }
 
@@ -153,6 +150,10 @@ pub fn eval_with_controller(
         .arg("--model")
         .arg(model);
     cmd.args(controller_options(max_attempts));
+    // Each episode's front view, not a Q-map overlay per attempt: those are ~300 MB per 25
+    // blocks30 episodes, and a whole Table II (~30 GB) filled a workstation's disk. (On Ray
+    // the driver decides about pictures: none are drawn unless it is asked to bring them.)
+    cmd.args(["--pictures", "episodes"]);
     cmd.arg("--out").arg(&report_dir);
     let shown = format!("{cmd:?}").replace('"', "");
     tracing::info!(command = %shown, "evaluating through the controller");
