@@ -270,11 +270,6 @@ impl Preprocessor {
         Ok(())
     }
 
-    /// Packs `hm` for the next [`Self::write_pair`] calls (validates it first).
-    pub(crate) fn load_for_pairs(&mut self, hm: &Heightmap) -> Result<(), HeightmapError> {
-        self.load(hm)
-    }
-
     /// Rotations `i` and `i + 4` (`i < 4`) of the heightmap last loaded, into two
     /// prepared `[4, P, P]` buffers: rotation `i` is sampled, rotation `i + 4` copied from
     /// it while its planes are still in cache.
@@ -329,8 +324,9 @@ impl Preprocessor {
         Ok(())
     }
 
-    /// Packs the heightmap into the bordered, interleaved source buffer.
-    fn load(&mut self, hm: &Heightmap) -> Result<(), HeightmapError> {
+    /// Packs the heightmap into the bordered, interleaved source buffer (validates it
+    /// first): what [`Self::write`] and the next [`Self::write_pair`] calls read.
+    pub(crate) fn load(&mut self, hm: &Heightmap) -> Result<(), HeightmapError> {
         let s = self.frame.heightmap_size();
         check_heightmap(hm, s)?;
         let w = self.src_stride;
