@@ -1,11 +1,15 @@
 //! Heightmap projection of a 640x480 registered RGB-D frame (DESIGN §3, step 3), and the
-//! one-off cost of building the per-pixel ray table at load.
+//! one-off cost of building the per-pixel ray table at load. Two frames: a synthetic render
+//! (exact depth) and a recorded MuJoCo twin frame (`docs/bench/compare/frames`, the frames
+//! `hpsg bench compare` runs on: depth in 0.1 mm units, as the twin's camera sends it).
 //!
 //! `cargo bench -p hpsg-calib --bench heightmap`
 
 use criterion::{Criterion, black_box, criterion_group, criterion_main};
 use hpsg_calib::prelude::*;
 use hpsg_calib::synthetic::{Scene, SceneBox, render};
+use hpsg_hal::frame::{FrameHeader, FrameView};
+use hpsg_hal::frame_png::FramePair;
 
 fn sim_cell() -> Calibration {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/cells/sim.toml");
@@ -34,6 +38,16 @@ fn bench(c: &mut Criterion) {
     let view = frame.view();
     let mut heightmap = projector.new_heightmap();
     c.bench_function("heightmap/project_640x480", |b| {
+        b.iter(|| projector.project(black_box(&view), &mut heightmap).expect("projection"))
+    });
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/bench/compare/frames");
+    let twin = match FramePair::load(std::path::Path::new(dir), "seed-0000") {
+        Ok(f) => f,
+        Err(e) => panic!("{dir}: {e}"),
+    };
+    let header = FrameHeader::new(1, 0, twin.width, twin.height, 0.0001);
+    let view = FrameView { header: &header, color: &twin.color, depth: &twin.depth };
+    c.bench_function("heightmap/project_twin_frame", |b| {
         b.iter(|| projector.project(black_box(&view), &mut heightmap).expect("projection"))
     });
     c.bench_function("heightmap/build_ray_table_640x480", |b| {

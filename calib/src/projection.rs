@@ -19,6 +19,13 @@
 //! Pixels whose rays cannot reach the workspace footprint below its top (for a camera
 //! 0.95 m up with a 640x480, fx = 600 lens, about half the image) are skipped without being
 //! read; the per-row spans are precomputed with the rays.
+//!
+//! **Two threads.** [`HeightmapProjector::halves`] splits the image rows into two parts of
+//! equal work; each part is projected into a heightmap of its own
+//! ([`HeightmapProjector::project_rows`], one per thread) and [`HeightmapProjector::merge`]
+//! joins them into exactly the heightmap one [`HeightmapProjector::project`] makes. The
+//! pipelined model front end does this with its pre-processing worker, which is idle while
+//! the frame is projected.
 
 use crate::camera::CameraModel;
 use crate::config::Calibration;
@@ -27,6 +34,7 @@ use crate::heightmap::Heightmap;
 use crate::workspace::Workspace;
 use hpsg_hal::frame::FrameView;
 use serde::Serialize;
+use std::ops::Range;
 
 /// Why a frame could not be projected (the calibration and the frame disagree).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -43,6 +51,9 @@ pub enum ProjectionError {
     /// The header's depth scale is not a positive number.
     #[error("frame depth_scale_m = {0} is not a positive number")]
     DepthScale(f32),
+    /// A part of the image to project is not a range of its rows.
+    #[error("rows {start}..{end} are not a range of the image's {height} rows")]
+    Rows { start: usize, end: usize, height: usize },
 }
 
 /// What happened to the pixels of one frame.
@@ -145,6 +156,35 @@ impl HeightmapProjector {
 
     /// Projects one registered RGB-D frame into `out` (fully overwritten). No allocation.
     pub fn project(&self, frame: &FrameView<'_>, out: &mut Heightmap) -> Result<ProjectionStats, ProjectionError> {
+        self.project_rows(frame, 0..self.height, out)
+    }
+
+    /// The image rows split in two parts of about equal work (pixels inside the row
+    /// spans), for projecting a frame on two threads: [`Self::project_rows`] of each part
+    /// into its own heightmap, then [`Self::merge`].
+    pub fn halves(&self) -> [Range<usize>; 2] {
+        let total: usize = self.spans.iter().map(|&(a, b)| b - a).sum();
+        let mut seen = 0;
+        let split = self
+            .spans
+            .iter()
+            .position(|&(a, b)| {
+                seen += b - a;
+                2 * seen >= total
+            })
+            .map_or(self.height, |row| row + 1);
+        [0..split, split..self.height]
+    }
+
+    /// [`Self::project`] of the pixels of image rows `rows` only: `out` is the heightmap of
+    /// that part of the frame (fully overwritten). The pixel counts are the part's;
+    /// `no_ray` and `outside_roi`, which are the whole image's, are 0 until [`Self::merge`].
+    pub fn project_rows(
+        &self,
+        frame: &FrameView<'_>,
+        rows: Range<usize>,
+        out: &mut Heightmap,
+    ) -> Result<ProjectionStats, ProjectionError> {
         let (w, h) = (frame.width(), frame.height());
         if w != self.width || h != self.height {
             return Err(ProjectionError::FrameSize {
@@ -167,6 +207,9 @@ impl HeightmapProjector {
         if !(scale > 0.0 && scale.is_finite()) {
             return Err(ProjectionError::DepthScale(scale));
         }
+        if rows.start > rows.end || rows.end > h {
+            return Err(ProjectionError::Rows { start: rows.start, end: rows.end, height: h });
+        }
 
         // Empty cells hold a negative sentinel during the pass, so "highest wins" is a single
         // compare (every real height is >= 0); a final pass over the cells turns it into the
@@ -175,14 +218,18 @@ impl HeightmapProjector {
         out.height.fill(EMPTY);
         out.color.fill(0);
 
-        let mut stats = ProjectionStats { no_ray: self.no_ray, outside_roi: self.outside_roi, ..Default::default() };
+        let whole = rows == (0..h);
+        let mut stats = ProjectionStats::default();
+        if whole {
+            (stats.no_ray, stats.outside_roi) = (self.no_ray, self.outside_roi);
+        }
         let [ox, oy, oz] = self.origin;
         let inv_res = self.inv_resolution;
         let limit = n as f32;
         let max_height = self.max_height;
         let heights = &mut out.height[..n * n];
         let colors = &mut out.color[..n * n * 3];
-        for (v, &(u0, u1)) in self.spans.iter().enumerate() {
+        for (v, &(u0, u1)) in self.spans.iter().enumerate().take(rows.end).skip(rows.start) {
             let row = v * w;
             let depth_row = &frame.depth[row + u0..row + u1];
             let ray_row = &self.rays[row + u0..row + u1];
@@ -211,13 +258,13 @@ impl HeightmapProjector {
                 let hgt = hgt.max(0.0);
                 let cell = cy as usize * n + cx as usize;
                 stats.used += 1;
-                // Highest point wins (the first point of an empty cell beats the sentinel).
+                // Highest point wins (the first point of an empty cell beats the sentinel; of
+                // equal heights the first stays). Without a branch: neighbouring pixels of a
+                // flat surface land in one cell with heights that differ in the last bits,
+                // so which one is higher is a coin flip the branch predictor loses.
                 if hgt > heights[cell] {
                     heights[cell] = hgt;
-                    let c = &mut colors[cell * 3..cell * 3 + 3];
-                    c[0] = rgb[0];
-                    c[1] = rgb[1];
-                    c[2] = rgb[2];
+                    colors[cell * 3..cell * 3 + 3].copy_from_slice(rgb);
                 }
             }
         }
@@ -229,6 +276,43 @@ impl HeightmapProjector {
         }
         stats.valid_cells = valid_cells;
         Ok(stats)
+    }
+
+    /// Merges the heightmap of the second part of [`Self::halves`] into that of the first,
+    /// so `first` becomes the whole frame's heightmap, to the bit what [`Self::project`]
+    /// makes: per cell the higher point wins, and of equal heights the first part's (its
+    /// pixels come first in row-major order). Returns the whole frame's counts.
+    pub fn merge(
+        &self,
+        first: &mut Heightmap,
+        first_stats: &ProjectionStats,
+        second: &Heightmap,
+        second_stats: &ProjectionStats,
+    ) -> Result<ProjectionStats, ProjectionError> {
+        let n = self.size;
+        for hm in [&*first, second] {
+            if hm.size != n || hm.height.len() != n * n || hm.color.len() != n * n * 3 || hm.valid.len() != n * n {
+                return Err(ProjectionError::HeightmapSize { expected: n, got: hm.size });
+            }
+        }
+        let mut valid_cells = 0;
+        let cells = first.height.iter_mut().zip(first.valid.iter_mut()).zip(&second.height).zip(&second.valid);
+        for (cell, (((height, valid), &other), &other_valid)) in cells.enumerate() {
+            if other_valid && (!*valid || other > *height) {
+                (*height, *valid) = (other, true);
+                first.color[cell * 3..cell * 3 + 3].copy_from_slice(&second.color[cell * 3..cell * 3 + 3]);
+            }
+            valid_cells += usize::from(*valid);
+        }
+        Ok(ProjectionStats {
+            used: first_stats.used + second_stats.used,
+            invalid_depth: first_stats.invalid_depth + second_stats.invalid_depth,
+            outside: first_stats.outside + second_stats.outside,
+            above_top: first_stats.above_top + second_stats.above_top,
+            no_ray: self.no_ray,
+            outside_roi: self.outside_roi,
+            valid_cells,
+        })
     }
 }
 
@@ -493,6 +577,92 @@ mod tests {
         assert!(differ <= 20, "{differ} cells differ");
         // About half of this image cannot see the workspace and is never read.
         assert!(stats.outside_roi > 640 * 480 / 4 && stats.outside_roi < 640 * 480 * 3 / 4, "{stats:?}");
+    }
+
+    #[test]
+    fn two_halves_merged_are_the_whole_projection_to_the_bit() {
+        let text = edited(
+            "distortion = { k1 = 0.0, k2 = 0.0, p1 = 0.0, p2 = 0.0, k3 = 0.0 }",
+            "distortion = { k1 = -0.05, k2 = 0.01, p1 = 0.0005, p2 = -0.0003, k3 = 0.0 }",
+        );
+        let cal = Calibration::from_toml_str(&text).unwrap();
+        let (mut scene, _) = scene();
+        // A box poking through the top and a hole in the depth, so every kind of pixel
+        // occurs, and a box across the split row, so cells get points from both halves.
+        scene.boxes.push(SceneBox { min: [0.30, 0.05, 0.0], max: [0.34, 0.09, 0.35], color: [7, 8, 9] });
+        scene.boxes.push(SceneBox { min: [0.45, -0.03, 0.0], max: [0.55, 0.03, 0.02], color: [9, 9, 1] });
+        let mut frame = render(cal.camera(), &scene, 0.001);
+        for v in 200..230 {
+            frame.depth[v * 640 + 280..v * 640 + 330].fill(0);
+        }
+        let projector = HeightmapProjector::new(&cal).unwrap();
+        let mut whole = projector.new_heightmap();
+        let expected = projector.project(&frame.view(), &mut whole).unwrap();
+        assert!(expected.invalid_depth > 0 && expected.outside > 0 && expected.above_top > 0, "{expected:?}");
+
+        let [top, bottom] = projector.halves();
+        assert_eq!((top.start, top.end, bottom.end), (0, bottom.start, 480));
+        let (mut first, mut second) = (projector.new_heightmap(), projector.new_heightmap());
+        let a = projector.project_rows(&frame.view(), top.clone(), &mut first).unwrap();
+        let b = projector.project_rows(&frame.view(), bottom.clone(), &mut second).unwrap();
+        // Equal work: the halves' pixel counts are within two rows' worth of each other.
+        let read = |s: &ProjectionStats| s.used + s.invalid_depth + s.outside + s.above_top;
+        assert!(read(&a).abs_diff(read(&b)) <= 2 * 640, "{a:?} {b:?}");
+
+        // The halves' split and others: each pair merged is the whole projection.
+        let bits = |h: &[f32]| h.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let mut shared_cells = 0;
+        for split in [top.end, 1, 150, 239, 240, 241, 333, 479] {
+            let a = projector.project_rows(&frame.view(), 0..split, &mut first).unwrap();
+            let b = projector.project_rows(&frame.view(), split..480, &mut second).unwrap();
+            shared_cells += first.valid.iter().zip(&second.valid).filter(|(x, y)| **x && **y).count();
+            let merged = projector.merge(&mut first, &a, &second, &b).unwrap();
+            assert_eq!(merged, expected, "split at row {split}");
+            assert_eq!(first.valid, whole.valid, "split at row {split}");
+            assert_eq!(first.color, whole.color, "split at row {split}");
+            assert_eq!(bits(&first.height), bits(&whole.height), "split at row {split}");
+        }
+        // Cells reached from both parts, so the merge had something to decide.
+        assert!(shared_cells > 20, "{shared_cells}");
+
+        let e = projector.project_rows(&frame.view(), 300..481, &mut second).unwrap_err();
+        assert_eq!(e.to_string(), "rows 300..481 are not a range of the image's 480 rows");
+        let mut small = Heightmap::new(100);
+        assert!(matches!(
+            projector.merge(&mut first, &a, &small, &b),
+            Err(ProjectionError::HeightmapSize { expected: 224, got: 100 })
+        ));
+        assert!(projector.merge(&mut small, &a, &second, &b).is_err());
+    }
+
+    #[test]
+    fn merge_takes_the_higher_point_and_keeps_the_first_on_equal_heights() {
+        let projector = HeightmapProjector::new(&sim()).unwrap();
+        let (mut first, mut second) = (projector.new_heightmap(), projector.new_heightmap());
+        // Cell 0: only the first has a point; 1: only the second; 2: the second is higher;
+        // 3: equal heights; 4: the first is higher; 5: neither.
+        for (cell, a, b) in [
+            (0, Some(0.1), None),
+            (1, None, Some(0.2)),
+            (2, Some(0.1), Some(0.3)),
+            (3, Some(0.4), Some(0.4)),
+            (4, Some(0.5), Some(0.0)),
+        ] {
+            for (hm, h, rgb) in [(&mut first, a, [1, 1, 1]), (&mut second, b, [2, 2, 2])] {
+                if let Some(h) = h {
+                    (hm.height[cell], hm.valid[cell]) = (h, true);
+                    hm.color[cell * 3..cell * 3 + 3].copy_from_slice(&rgb);
+                }
+            }
+        }
+        let a = ProjectionStats { used: 4, invalid_depth: 1, outside: 2, above_top: 3, ..Default::default() };
+        let b = ProjectionStats { used: 4, invalid_depth: 10, outside: 20, above_top: 30, ..Default::default() };
+        let stats = projector.merge(&mut first, &a, &second, &b).unwrap();
+        assert_eq!(&first.valid[..6], &[true, true, true, true, true, false]);
+        assert_eq!(&first.height[..6], &[0.1, 0.2, 0.3, 0.4, 0.5, 0.0]);
+        assert_eq!(&first.color[..18], &[1, 1, 1, 2, 2, 2, 2, 2, 2, 1, 1, 1, 1, 1, 1, 0, 0, 0]);
+        assert_eq!((stats.used, stats.invalid_depth, stats.outside, stats.above_top), (8, 11, 22, 33));
+        assert_eq!((stats.valid_cells, stats.no_ray, stats.outside_roi), (5, projector.no_ray, projector.outside_roi));
     }
 
     #[test]
