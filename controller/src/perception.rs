@@ -277,7 +277,7 @@ impl Perception {
         marks.mark(&mut self.histograms, Stage::Validate, t.elapsed());
 
         let t = Instant::now();
-        if let Err(e) = self.projector.project(&view, &mut self.heightmap) {
+        if let Err(e) = self.pipeline.project(&self.projector, &view, &mut self.heightmap) {
             self.counters.projection_rejects += 1;
             tracing::error!("frame does not match the calibration: {e}");
             return Ok(None);
@@ -372,7 +372,7 @@ mod tests {
     use hpsg_hal::frame::RgbdFrame;
     use hpsg_hal::transport::{FramePublisher, PublisherOptions};
     use hpsg_models::contract::ModelKind;
-    use hpsg_models::runtime::RuntimeConfig;
+    use hpsg_models::runtime::{RotationRuns, RuntimeConfig};
     use std::path::Path;
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
@@ -432,45 +432,51 @@ mod tests {
         };
 
         let cell = crate::config::CellConfig::load(&repo("cells/sim.toml")).unwrap();
-        let pipeline =
-            Pipeline::load(&repo("models/shipped/reference-fcn.onnx"), ModelKind::Policy, &RuntimeConfig::default())
-                .unwrap();
-        // Budgets far above anything a loaded CI machine takes: a stale cycle would be
-        // retried (and logged), which is not the steady state under test.
-        let b = 60_000.0;
-        let budgets =
-            StageBudgets { validate: b, heightmap: b, preprocess: b, infer: b, postprocess: b, select: b, pose: b };
-        let mut perception = Perception::new(
-            &service,
-            FrameLimits { max_age_ms: 60_000.0, ..FrameLimits::default() },
-            calibration,
-            cell.file.motion,
-            pipeline,
-            budgets,
-            Duration::from_secs(30),
-            7,
-        )
-        .unwrap();
-        let req = PerceptionRequest { not_before_ns: 0, joints: cell.file.motion.home, epsilon: 0.0 };
-        // Warm-up: first-use growth of buffers, ORT's arena, iceoryx2's lazy set-up.
-        for _ in 0..3 {
-            perception.perceive(&req).unwrap();
-        }
-        let cycles = 10;
-        let (planned, allocations) = allocations_in(|| {
-            let mut planned = 0u32;
-            for _ in 0..cycles {
-                if perception.perceive(&req).is_ok() {
-                    planned += 1;
-                }
+        // Both front ends: pipelined, the frame is projected half on the worker thread.
+        for rotation_runs in [RotationRuns::Batched, RotationRuns::Pipelined] {
+            let config = RuntimeConfig { rotation_runs, ..RuntimeConfig::default() };
+            let pipeline =
+                Pipeline::load(&repo("models/shipped/reference-fcn.onnx"), ModelKind::Policy, &config).unwrap();
+            // Budgets far above anything a loaded CI machine takes: a stale cycle would be
+            // retried (and logged), which is not the steady state under test.
+            let b = 60_000.0;
+            let budgets =
+                StageBudgets { validate: b, heightmap: b, preprocess: b, infer: b, postprocess: b, select: b, pose: b };
+            let mut perception = Perception::new(
+                &service,
+                FrameLimits { max_age_ms: 60_000.0, ..FrameLimits::default() },
+                calibration.clone(),
+                cell.file.motion,
+                pipeline,
+                budgets,
+                Duration::from_secs(30),
+                7,
+            )
+            .unwrap();
+            let req = PerceptionRequest { not_before_ns: 0, joints: cell.file.motion.home, epsilon: 0.0 };
+            // Warm-up: first-use growth of buffers, ORT's arena, iceoryx2's lazy set-up.
+            for _ in 0..3 {
+                perception.perceive(&req).unwrap();
             }
-            planned
-        });
+            let cycles = 10;
+            let (planned, allocations) = allocations_in(|| {
+                let mut planned = 0u32;
+                for _ in 0..cycles {
+                    if perception.perceive(&req).is_ok() {
+                        planned += 1;
+                    }
+                }
+                planned
+            });
+            assert_eq!(planned, cycles, "{rotation_runs}: every cycle planned a grasp");
+            assert!(perception.counters.cycles >= u64::from(cycles) + 3);
+            assert_eq!(
+                allocations, 0,
+                "{rotation_runs}: {allocations} heap allocations in {cycles} steady-state cycles"
+            );
+        }
         stop.store(true, Ordering::Relaxed);
         camera.join().unwrap();
-        assert_eq!(planned, cycles, "every cycle planned a grasp");
-        assert!(perception.counters.cycles >= u64::from(cycles) + 3);
-        assert_eq!(allocations, 0, "{allocations} heap allocations in {cycles} steady-state cycles");
         // The counter itself works: one Vec is one allocation.
         let (_, control) = allocations_in(|| std::hint::black_box(vec![0u8; 64]));
         assert_eq!(control, 1);

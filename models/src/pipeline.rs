@@ -10,6 +10,8 @@
 //!     post  Postprocessor::run    -> QMaps                   [8][S][S]
 //! select::argmax(pipeline.qmaps()?.view())
 //!
+//! pipeline.project(&projector, &frame, &mut heightmap)?
+//!                                         the frame's heightmap (pipelined: on two threads)
 //! pipeline.infer_best_timed(&heightmap)?  the greedy path of the cell:
 //!     pre, ort as above
 //!     post  Postprocessor::best   -> the argmax, no maps written
@@ -27,6 +29,8 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use hpsg_calib::heightmap::Heightmap;
+use hpsg_calib::projection::{HeightmapProjector, ProjectionError, ProjectionStats};
+use hpsg_hal::frame::FrameView;
 
 use crate::contract::{ModelContract, ModelKind, ROTATIONS};
 use crate::error::ModelError;
@@ -217,6 +221,22 @@ impl Pipeline {
         self.maps_current = false;
         let best = self.post.best(&self.raw, &self.valid)?;
         Ok((StageTimes { pre, ort, post: t.elapsed() }, best))
+    }
+
+    /// The frame's heightmap, for [`Self::infer_best_timed`] and the rest:
+    /// [`HeightmapProjector::project`], with half the rows projected on the pipelined front
+    /// end's worker, which is idle until there is a heightmap to pre-process. The same
+    /// heightmap either way, to the bit. Allocation-free.
+    pub fn project(
+        &mut self,
+        projector: &HeightmapProjector,
+        frame: &FrameView<'_>,
+        out: &mut Heightmap,
+    ) -> Result<ProjectionStats, ProjectionError> {
+        match &mut self.front {
+            Front::Batched { .. } => projector.project(frame, out),
+            Front::Pipelined(front) => front.project(projector, frame, out),
+        }
     }
 
     /// Pre-processing and the ONNX Runtime run(s); keeps the output and the validity mask.

@@ -22,6 +22,15 @@
 //! rotations does (the heightmap copy, the packing and rotation 0); the rest is written on
 //! the other core while ONNX Runtime runs the rotations before it.
 //!
+//! # The projection, split
+//!
+//! Before the frame's first pair the worker is idle, so [`PipelinedFront::project`] gives
+//! it half the image rows to project into a heightmap of its own while the caller projects
+//! the other half ([`HeightmapProjector::halves`]), and merges the two: the same heightmap
+//! as one thread makes, to the bit. The frame and the projector are lent to the worker for
+//! that one call (raw pointers, see [`RowsJob`]): the caller does not return before the
+//! worker is done with them.
+//!
 //! # Ownership, no locks, no allocation per frame
 //!
 //! The four `[2, 4, P, P]` input tensors move between the threads through two bounded
@@ -53,7 +62,11 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use std::ops::Range;
+
 use hpsg_calib::heightmap::Heightmap;
+use hpsg_calib::projection::{HeightmapProjector, ProjectionError, ProjectionStats};
+use hpsg_hal::frame::{FrameHeader, FrameView};
 use ort::value::Tensor;
 
 use crate::contract::{ModelContract, ROTATIONS};
@@ -68,6 +81,8 @@ const PAIRS: usize = ROTATIONS / PAIR;
 
 /// Caller → worker.
 enum ToWorker {
+    /// Project these rows of a frame (the caller projects the others meanwhile).
+    Project(RowsJob),
     /// Write every rotation of this heightmap.
     Frame(Box<Heightmap>),
     /// Pair `i`'s tensor, back from its run.
@@ -80,6 +95,8 @@ enum ToWorker {
 
 /// Worker → caller.
 enum FromWorker {
+    /// The rows of a [`ToWorker::Project`], projected into the heightmap that comes back.
+    Projected(Box<Heightmap>, Result<ProjectionStats, ProjectionError>),
     /// Pair `i` (rotations `i` and `i + 4`) is written.
     Ready(usize, Tensor<f32>),
     /// The frame is done (the staging buffer comes back), or failed.
@@ -89,12 +106,88 @@ enum FromWorker {
 /// Messages in flight per direction and frame: the tensors and one frame message.
 const CHANNEL_SLOTS: usize = PAIRS + 1;
 
+/// A frame and its projector lent to the worker for one [`PipelinedFront::project`], and
+/// the worker's own heightmap for the rows it projects.
+///
+/// The frame lives in a shared-memory sample and the projector in the perception loop,
+/// neither `'static`, so they travel as raw pointers. That is sound because the lender,
+/// [`PipelinedFront::project`], does not return or unwind before it has received the job's
+/// [`FromWorker::Projected`] (or seen the worker gone, which drops the job): [`AwaitRows`]
+/// waits in its `Drop`. The worker only reads through them, and all three types are `Sync`.
+struct RowsJob {
+    projector: *const HeightmapProjector,
+    header: *const FrameHeader,
+    color: (*const u8, usize),
+    depth: (*const u16, usize),
+    rows: Range<usize>,
+    out: Box<Heightmap>,
+}
+
+// SAFETY: the pointers are only read, by one thread at a time, while the lender waits for
+// the reply (see `RowsJob`); the pointees are `Sync`.
+unsafe impl Send for RowsJob {}
+
+impl RowsJob {
+    /// Projects the job's rows into its heightmap.
+    fn run(&mut self) -> Result<ProjectionStats, ProjectionError> {
+        // SAFETY: the lender keeps the frame and the projector alive and unchanged until
+        // this job's reply arrives (see `RowsJob`); the slices are the frame's own.
+        let (projector, view) = unsafe {
+            let view = FrameView {
+                header: &*self.header,
+                color: std::slice::from_raw_parts(self.color.0, self.color.1),
+                depth: std::slice::from_raw_parts(self.depth.0, self.depth.1),
+            };
+            (&*self.projector, view)
+        };
+        projector.project_rows(&view, self.rows.clone(), &mut self.out)
+    }
+}
+
+/// Waits for the worker's [`FromWorker::Projected`], now or, if the lender leaves early
+/// (a panic), in `Drop`: the worker must be done with the lent frame first.
+struct AwaitRows<'a> {
+    from_worker: &'a Receiver<FromWorker>,
+    pending: bool,
+}
+
+impl AwaitRows<'_> {
+    /// The worker's heightmap and result; `None` if the worker is gone (it dropped the job).
+    fn wait(mut self) -> Option<(Box<Heightmap>, Result<ProjectionStats, ProjectionError>)> {
+        self.pending = false;
+        Self::receive(self.from_worker)
+    }
+
+    fn receive(
+        from_worker: &Receiver<FromWorker>,
+    ) -> Option<(Box<Heightmap>, Result<ProjectionStats, ProjectionError>)> {
+        // Between frames nothing else is in flight (`run` drains every frame to `Done`).
+        loop {
+            match from_worker.recv() {
+                Ok(FromWorker::Projected(hm, result)) => return Some((hm, result)),
+                Ok(_) => continue,
+                Err(_) => return None,
+            }
+        }
+    }
+}
+
+impl Drop for AwaitRows<'_> {
+    fn drop(&mut self) {
+        if self.pending {
+            let _ = Self::receive(self.from_worker);
+        }
+    }
+}
+
 /// The rotation-pair session and the worker that feeds it.
 pub(crate) struct PipelinedFront {
     runner: OrtRunner,
     to_worker: SyncSender<ToWorker>,
     from_worker: Receiver<FromWorker>,
     staging: Option<Box<Heightmap>>,
+    /// The heightmap the worker projects its rows into (home between frames).
+    rows: Option<Box<Heightmap>>,
     worker: Option<JoinHandle<()>>,
     /// Output values per rotation, `L * L`.
     rotation_output_len: usize,
@@ -134,9 +227,49 @@ impl PipelinedFront {
             to_worker,
             from_worker,
             staging: Some(Box::new(Heightmap::new(contract.heightmap_size))),
+            rows: Some(Box::new(Heightmap::new(contract.heightmap_size))),
             worker: Some(worker),
             rotation_output_len: l * l,
         })
+    }
+
+    /// [`HeightmapProjector::project`] of `frame` into `out`, the second half of the rows
+    /// on the worker (see the module doc). The worker's heightmap must have the
+    /// projector's size, as the contract's does when the cell's grid is the model's input;
+    /// otherwise, and if the worker is gone, the caller projects the whole frame alone.
+    pub(crate) fn project(
+        &mut self,
+        projector: &HeightmapProjector,
+        frame: &FrameView<'_>,
+        out: &mut Heightmap,
+    ) -> Result<ProjectionStats, ProjectionError> {
+        let [first, second] = projector.halves();
+        let Some(part) = self.rows.take() else { return projector.project(frame, out) };
+        let job = RowsJob {
+            projector,
+            header: frame.header,
+            color: (frame.color.as_ptr(), frame.color.len()),
+            depth: (frame.depth.as_ptr(), frame.depth.len()),
+            rows: second,
+            out: part,
+        };
+        let waiting = match self.to_worker.send(ToWorker::Project(job)) {
+            Ok(()) => AwaitRows { from_worker: &self.from_worker, pending: true },
+            Err(std::sync::mpsc::SendError(message)) => {
+                if let ToWorker::Project(job) = message {
+                    self.rows = Some(job.out);
+                }
+                return projector.project(frame, out);
+            }
+        };
+        let mine = projector.project_rows(frame, first, out);
+        let Some((part, theirs)) = waiting.wait() else { return projector.project(frame, out) };
+        let merged = match (&mine, &theirs) {
+            (Ok(mine), Ok(theirs)) => projector.merge(out, mine, &part, theirs),
+            (Err(e), _) | (_, Err(e)) => Err(e.clone()),
+        };
+        self.rows = Some(part);
+        merged
     }
 
     /// Pre-processing and the four runs of one frame, writing the `[8, 1, L, L]` output
@@ -169,6 +302,8 @@ impl PipelinedFront {
                     }
                     self.to_worker.send(ToWorker::Give(i, tensor)).map_err(|_| ModelError::WorkerStopped)?;
                 }
+                // Only `project` lends rows, and it waits for them itself.
+                FromWorker::Projected(part, _) => self.rows = Some(part),
                 FromWorker::Done(staging, result) => {
                     self.staging = Some(staging);
                     if let Err(e) = result {
@@ -233,6 +368,12 @@ fn serve(
                     return;
                 }
             }
+            ToWorker::Project(mut job) => {
+                let result = job.run();
+                if tx.send(FromWorker::Projected(job.out, result)).is_err() {
+                    return;
+                }
+            }
             ToWorker::Call(f) => f(),
             ToWorker::Stop => return,
         }
@@ -247,7 +388,7 @@ fn write_frame(
     tensors: &mut [Option<Tensor<f32>>; PAIRS],
     tx: &SyncSender<FromWorker>,
 ) -> Result<(), ModelError> {
-    pre.load_for_pairs(hm)?;
+    pre.load(hm)?;
     let len = pre.rotation_len();
     for (i, slot) in tensors.iter_mut().enumerate() {
         let Some(mut tensor) = slot.take() else {

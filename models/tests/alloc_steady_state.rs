@@ -19,6 +19,8 @@ use std::ffi::c_void;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
+use hpsg_calib::prelude::{Calibration, HeightmapProjector};
+use hpsg_calib::synthetic::{Scene, SceneBox, render};
 use hpsg_models::prelude::*;
 use hpsg_models::reference::reference_model_bytes;
 use hpsg_models::runtime::RotationRuns;
@@ -181,6 +183,14 @@ fn measure(threads: usize, rotation_runs: RotationRuns) {
         "the malloc interposition does not see ONNX Runtime's allocations; the native count below would be meaningless"
     );
     let scenes = [blocks_heightmap(224, 10, 1), blocks_heightmap(224, 4, 2)];
+    // A frame to project each call (pipelined: half of it on the worker).
+    let calibration =
+        Calibration::from_file(Path::new(env!("CARGO_MANIFEST_DIR")).join("../calib/cells/sim.toml")).unwrap();
+    let projector = HeightmapProjector::new(&calibration).unwrap();
+    let boxes = vec![SceneBox { min: [0.45, -0.02, 0.0], max: [0.5, 0.03, 0.03], color: [200, 30, 30] }];
+    let frame = render(calibration.camera(), &Scene { table_z: 0.0, table_color: [90, 90, 90], boxes }, 0.0001);
+    let mut projected = projector.new_heightmap();
+    p.project(&projector, &frame.view(), &mut projected).unwrap();
     let mut explorer = Explorer::new(9, ExplorationRule::PAPER);
     let mut cands = Vec::with_capacity(4);
     // Warm-up beyond the load-time one: the first calls with real content may still grow
@@ -194,6 +204,7 @@ fn measure(threads: usize, rotation_runs: RotationRuns) {
     let mut sink = 0.0f32;
     for i in 0..CALLS {
         let hm = &scenes[(i % 2) as usize];
+        sink += p.project(&projector, &frame.view(), &mut projected).unwrap().used as f32;
         // Every other call the cell's greedy path: the argmax from the post-processing
         // pass, then the maps built on demand (exploration, candidates).
         let greedy = if i % 4 < 2 {

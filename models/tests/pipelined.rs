@@ -1,9 +1,13 @@
 //! The pipelined front end (`RotationRuns::Pipelined`: four runs of a rotation pair,
 //! fed by a worker thread) gives the batched front end's numbers, refuses graphs whose rotations
-//! might not be independent, and survives bad frames.
+//! might not be independent, survives bad frames, and projects frames on both threads
+//! into the one-thread heightmap.
 
 use std::path::{Path, PathBuf};
 
+use hpsg_calib::prelude::{Calibration, HeightmapProjector, ProjectionError};
+use hpsg_calib::synthetic::{Scene, SceneBox, render};
+use hpsg_hal::frame::FrameHeader;
 use hpsg_models::prelude::*;
 use hpsg_models::reference::reference_model;
 use hpsg_models::runtime::RotationRuns;
@@ -105,4 +109,52 @@ fn set_up_code_runs_on_the_worker_thread_and_only_when_pipelined() {
     let mut batched = Pipeline::load(&path, ModelKind::Policy, &config(RotationRuns::Batched)).unwrap();
     assert_eq!(batched.rotation_runs(), RotationRuns::Batched);
     assert_eq!(batched.run_on_worker(|| 1).unwrap(), None);
+}
+
+#[test]
+fn a_frame_projected_with_the_worker_is_the_one_thread_heightmap_to_the_bit() {
+    let cal_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../calib/cells/sim.toml");
+    let calibration = Calibration::from_file(&cal_path).unwrap();
+    let projector = HeightmapProjector::new(&calibration).unwrap();
+    let path = shipped("hpsg-binary-blocks10.onnx");
+    let bits = |h: &[f32]| h.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for runs in [RotationRuns::Pipelined, RotationRuns::Batched] {
+        let mut p = Pipeline::load(&path, ModelKind::Policy, &config(runs)).unwrap();
+        let (mut got, mut want) = (projector.new_heightmap(), projector.new_heightmap());
+        for seed in 0..4u8 {
+            // Blocks spread over the workspace, some across the middle rows where the
+            // image is split, one tall enough to poke through the top.
+            let boxes = (0..6)
+                .map(|i| {
+                    let (x, y) = (0.35 + 0.05 * f64::from(i), -0.15 + 0.055 * f64::from(i) + 0.01 * f64::from(seed));
+                    let top = if i == 5 { 0.4 } else { 0.02 + 0.01 * f64::from((i + seed) % 4) };
+                    SceneBox { min: [x, y, 0.0], max: [x + 0.04, y + 0.05, top], color: [40 * i, 200, 10 * seed] }
+                })
+                .collect();
+            let scene = Scene { table_z: 0.0, table_color: [90, 90, 90], boxes };
+            let mut frame = render(calibration.camera(), &scene, 0.0001);
+            frame.depth[240 * 640..241 * 640].fill(0);
+            let expected = projector.project(&frame.view(), &mut want).unwrap();
+            let stats = p.project(&projector, &frame.view(), &mut got).unwrap();
+            assert_eq!(stats, expected, "{runs}, seed {seed}");
+            assert!(stats.above_top > 0 && stats.invalid_depth > 0, "{stats:?}");
+            assert_eq!((&got.valid, &got.color), (&want.valid, &want.color), "{runs}, seed {seed}");
+            assert_eq!(bits(&got.height), bits(&want.height), "{runs}, seed {seed}");
+            // The heightmap feeds the model as usual.
+            p.infer_best_timed(&got).unwrap();
+        }
+        // A frame the calibration does not fit is the projector's error, and the next one
+        // projects as before.
+        let header = FrameHeader::new(1, 0, 320, 240, 0.001);
+        let (c, d) = (vec![0u8; 320 * 240 * 3], vec![0u16; 320 * 240]);
+        let bad = hpsg_hal::frame::FrameView { header: &header, color: &c, depth: &d };
+        let e = p.project(&projector, &bad, &mut got).unwrap_err();
+        assert!(matches!(e, ProjectionError::FrameSize { .. }), "{e}");
+        let frame = render(calibration.camera(), &Scene { table_z: 0.0, table_color: [1, 2, 3], boxes: vec![] }, 0.001);
+        assert_eq!(
+            p.project(&projector, &frame.view(), &mut got).unwrap(),
+            projector.project(&frame.view(), &mut want).unwrap()
+        );
+        assert_eq!(bits(&got.height), bits(&want.height));
+    }
 }
