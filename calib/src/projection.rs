@@ -460,6 +460,15 @@ mod tests {
             .all(|(dx, dy)| visible(cal, boxes, Vector3::new(x + dx, y + dy, h)))
     }
 
+    /// The sim cell's straight-down camera with a real lens's distortion.
+    fn distorted() -> Calibration {
+        let text = edited(
+            "distortion = { k1 = 0.0, k2 = 0.0, p1 = 0.0, p2 = 0.0, k3 = 0.0 }",
+            "distortion = { k1 = -0.05, k2 = 0.01, p1 = 0.0005, p2 = -0.0003, k3 = 0.0 }",
+        );
+        Calibration::from_toml_str(&text).unwrap()
+    }
+
     /// Projects the rendered scene and checks every cell against the geometry.
     fn check(cal: &Calibration, depth_unit_m: f32, require_coverage: bool) -> ProjectionStats {
         let (scene, boxes) = scene();
@@ -497,11 +506,7 @@ mod tests {
 
     #[test]
     fn straight_down_camera_with_distortion_recovers_plane_and_boxes() {
-        let text = edited(
-            "distortion = { k1 = 0.0, k2 = 0.0, p1 = 0.0, p2 = 0.0, k3 = 0.0 }",
-            "distortion = { k1 = -0.05, k2 = 0.01, p1 = 0.0005, p2 = -0.0003, k3 = 0.0 }",
-        );
-        let cal = Calibration::from_toml_str(&text).unwrap();
+        let cal = distorted();
         // 1 mm depth units, like a RealSense at its default scale.
         let stats = check(&cal, 0.001, true);
         assert_eq!(stats.invalid_depth, 0);
@@ -553,11 +558,7 @@ mod tests {
 
     #[test]
     fn matches_a_plain_reference_projection_and_skips_only_unreachable_pixels() {
-        let text = edited(
-            "distortion = { k1 = 0.0, k2 = 0.0, p1 = 0.0, p2 = 0.0, k3 = 0.0 }",
-            "distortion = { k1 = -0.05, k2 = 0.01, p1 = 0.0005, p2 = -0.0003, k3 = 0.0 }",
-        );
-        let cal = Calibration::from_toml_str(&text).unwrap();
+        let cal = distorted();
         let (scene, _) = scene();
         let frame = render(cal.camera(), &scene, 0.0001);
         let projector = HeightmapProjector::new(&cal).unwrap();
@@ -581,11 +582,7 @@ mod tests {
 
     #[test]
     fn two_halves_merged_are_the_whole_projection_to_the_bit() {
-        let text = edited(
-            "distortion = { k1 = 0.0, k2 = 0.0, p1 = 0.0, p2 = 0.0, k3 = 0.0 }",
-            "distortion = { k1 = -0.05, k2 = 0.01, p1 = 0.0005, p2 = -0.0003, k3 = 0.0 }",
-        );
-        let cal = Calibration::from_toml_str(&text).unwrap();
+        let cal = distorted();
         let (mut scene, _) = scene();
         // A box poking through the top and a hole in the depth, so every kind of pixel
         // occurs, and a box across the split row, so cells get points from both halves.
