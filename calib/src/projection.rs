@@ -602,9 +602,12 @@ mod tests {
         let (mut first, mut second) = (projector.new_heightmap(), projector.new_heightmap());
         let a = projector.project_rows(&frame.view(), top.clone(), &mut first).unwrap();
         let b = projector.project_rows(&frame.view(), bottom.clone(), &mut second).unwrap();
-        // Equal work: the halves' pixel counts are within two rows' worth of each other.
+        // Equal work: the first part is the fewest rows that hold at least half the pixels
+        // read (those inside the row spans).
         let read = |s: &ProjectionStats| s.used + s.invalid_depth + s.outside + s.above_top;
-        assert!(read(&a).abs_diff(read(&b)) <= 2 * 640, "{a:?} {b:?}");
+        let (first_part, total) = (read(&a), read(&a) + read(&b));
+        let (u0, u1) = projector.spans[top.end - 1];
+        assert!(2 * first_part >= total && 2 * (first_part - (u1 - u0)) < total, "{a:?} {b:?}");
 
         // The halves' split and others: each pair merged is the whole projection.
         let bits = |h: &[f32]| h.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -630,6 +633,16 @@ mod tests {
             Err(ProjectionError::HeightmapSize { expected: 224, got: 100 })
         ));
         assert!(projector.merge(&mut small, &a, &second, &b).is_err());
+        // The right size with a short buffer is refused too, whichever buffer it is.
+        for cut in 0..3 {
+            let mut short = projector.new_heightmap();
+            match cut {
+                0 => drop(short.height.pop()),
+                1 => drop(short.color.pop()),
+                _ => drop(short.valid.pop()),
+            }
+            assert!(projector.merge(&mut first, &a, &short, &b).is_err(), "buffer {cut}");
+        }
     }
 
     #[test]
