@@ -153,7 +153,10 @@ fn a_twin_killed_mid_motion_ends_the_run_with_a_device_fault_and_the_next_start_
     assert!(stderr.contains("fault"), "{stderr}");
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).expect("report.json")).unwrap();
-    let faults = report["summary"]["faults"].as_object().expect("faults").clone();
+    // An attempt under way records the fault as its own (`faults`); a kill that lands between
+    // attempts (perception, a scene reset) ends the episode with it (`stop_faults`).
+    let mut faults = report["summary"]["faults"].as_object().expect("faults").clone();
+    faults.extend(report["summary"]["stop_faults"].as_object().expect("stop_faults").clone());
     assert!(
         faults.keys().any(|k| k == "device_link" || k == "camera_gone" || k == "frame_timeout"),
         "the report names no link or camera fault: {faults:?}"
