@@ -200,9 +200,7 @@ impl HeightmapProjector {
             return Err(ProjectionError::Payload { pixels, color: frame.color.len(), depth: frame.depth.len() });
         }
         let n = self.size;
-        if out.size != n || out.height.len() != n * n || out.color.len() != n * n * 3 || out.valid.len() != n * n {
-            return Err(ProjectionError::HeightmapSize { expected: n, got: out.size });
-        }
+        self.check_heightmap(out)?;
         let scale = frame.header.depth_scale_m;
         if !(scale > 0.0 && scale.is_finite()) {
             return Err(ProjectionError::DepthScale(scale));
@@ -259,9 +257,7 @@ impl HeightmapProjector {
                 let cell = cy as usize * n + cx as usize;
                 stats.used += 1;
                 // Highest point wins (the first point of an empty cell beats the sentinel; of
-                // equal heights the first stays). Without a branch: neighbouring pixels of a
-                // flat surface land in one cell with heights that differ in the last bits,
-                // so which one is higher is a coin flip the branch predictor loses.
+                // equal heights the first stays).
                 if hgt > heights[cell] {
                     heights[cell] = hgt;
                     colors[cell * 3..cell * 3 + 3].copy_from_slice(rgb);
@@ -278,6 +274,15 @@ impl HeightmapProjector {
         Ok(stats)
     }
 
+    /// Whether `hm` is this projector's grid, every buffer included.
+    fn check_heightmap(&self, hm: &Heightmap) -> Result<(), ProjectionError> {
+        let n = self.size;
+        if hm.size != n || hm.height.len() != n * n || hm.color.len() != n * n * 3 || hm.valid.len() != n * n {
+            return Err(ProjectionError::HeightmapSize { expected: n, got: hm.size });
+        }
+        Ok(())
+    }
+
     /// Merges the heightmap of the second part of [`Self::halves`] into that of the first,
     /// so `first` becomes the whole frame's heightmap, to the bit what [`Self::project`]
     /// makes: per cell the higher point wins, and of equal heights the first part's (its
@@ -289,12 +294,8 @@ impl HeightmapProjector {
         second: &Heightmap,
         second_stats: &ProjectionStats,
     ) -> Result<ProjectionStats, ProjectionError> {
-        let n = self.size;
-        for hm in [&*first, second] {
-            if hm.size != n || hm.height.len() != n * n || hm.color.len() != n * n * 3 || hm.valid.len() != n * n {
-                return Err(ProjectionError::HeightmapSize { expected: n, got: hm.size });
-            }
-        }
+        self.check_heightmap(first)?;
+        self.check_heightmap(second)?;
         let mut valid_cells = 0;
         let cells = first.height.iter_mut().zip(first.valid.iter_mut()).zip(&second.height).zip(&second.valid);
         for (cell, (((height, valid), &other), &other_valid)) in cells.enumerate() {
