@@ -4,10 +4,12 @@
 //!
 //! ```text
 //! caller thread                           worker thread ("hpsg-pre")
-//! copy heightmap -> staging  --Frame-->   pack; rotation 0 sampled, 4 copied
-//!                            <--Ready 0-  rotations 1 and 5 ...
-//! run rotations 0, 4         <--Ready 1-  rotations 2 and 6 ...
-//! run 1, 5   --Give 0-->                  rotations 3 and 7
+//! lend heightmap, planes     --Frame-->
+//! rotations 0, 4: r, g                    rotations 0, 4: b, height
+//!                            <--PairZero  pack the heightmap
+//! run rotations 0, 4                      rotation 1 sampled, 5 copied
+//!                            <--Ready 1-  rotations 2 and 6 ...
+//! run 1, 5   --Give 1-->     <--Ready 2-  rotations 3 and 7
 //! run 2, 6; run 3, 7         <--Done---
 //! ```
 //!
@@ -18,28 +20,43 @@
 //! halve the number of runs.
 //!
 //! In the batched front end every rotation is written before the one run starts, so the
-//! whole pre-processing adds to the frame's latency. Here only the first pair of
-//! rotations does (the heightmap copy, the packing and rotation 0); the rest is written on
-//! the other core while ONNX Runtime runs the rotations before it.
+//! whole pre-processing adds to the frame's latency. Here only the first pair does, and
+//! it is written straight from the heightmap ([`FirstPair`](crate::preprocess::FirstPair):
+//! rotation 0 needs no packed source and no gathers), by both threads at once, two
+//! channels each. The worker then packs the heightmap for the other three pairs, which it
+//! writes on the other core while ONNX Runtime runs the pairs before them.
+//!
+//! # Waiting without sleeping
+//!
+//! A thread blocked on a channel takes 35-45 µs at the median and 75-95 µs at p99 to wake
+//! on the 2-core development VM (measured with a two-thread ping over `sync_channel`), more
+//! than the work it waits for. Where a message is due within microseconds (the worker's
+//! rows of the projection, its half of pair 0, the next frame right after a projection)
+//! the waiting thread spins for it, up to [`SPIN_LIMIT`], before it blocks; only with at
+//! least two CPUs (on one, a spinning thread would hold up the one it waits for).
 //!
 //! # The projection, split
 //!
 //! Before the frame's first pair the worker is idle, so [`PipelinedFront::project`] gives
 //! it half the image rows to project into a heightmap of its own while the caller projects
 //! the other half ([`HeightmapProjector::halves`]), and merges the two: the same heightmap
-//! as one thread makes, to the bit. The frame and the projector are lent to the worker for
-//! that one call (raw pointers, see [`RowsJob`]): the caller does not return before the
-//! worker is done with them.
+//! as one thread makes, to the bit.
 //!
-//! # Ownership, no locks, no allocation per frame
+//! # Loans, ownership, no locks, no allocation per frame
 //!
-//! The four `[2, 4, P, P]` input tensors move between the threads through two bounded
-//! channels (capacity 9: one frame's 8 tensors and its `Frame`/`Done` message never wait
-//! for room), so a tensor is only ever touched by the thread that owns it; the worker gets
-//! each tensor back right after its run and owns all four again when the next frame
-//! arrives (the channel is FIFO). The heightmap travels the same way, in a staging buffer
-//! the caller copies the frame into. Bounded `std::sync::mpsc` channels allocate their
-//! slots once, at creation, so a frame allocates nothing.
+//! What the worker only reads is lent, not copied: the frame and the projector for
+//! `project` ([`RowsJob`]), the heightmap for `run` ([`FrameJob`]), with the planes of pair
+//! 0's tensor it writes (disjoint from the caller's). They are not
+//! `'static`, so they travel as raw pointers, and a [`Loan`] guard makes the lender wait
+//! for the worker's reply that ends the loan, in its `Drop` too (a panic), before the
+//! borrow can end.
+//!
+//! The caller owns pair 0's `[2, 4, P, P]` input tensor; the other three move between the
+//! threads through two bounded channels (capacity 5: one frame's messages never wait for
+//! room), so a tensor is only ever touched by the thread that owns it; the worker gets
+//! each tensor back right after its run and owns all three again when the next frame
+//! arrives (the channel is FIFO). Bounded `std::sync::mpsc` channels allocate their slots
+//! once, at creation, so a frame allocates nothing.
 //!
 //! # Failure
 //!
@@ -58,7 +75,7 @@
 //! anything the perception thread would not be).
 
 use std::path::Path;
-use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::mpsc::{Receiver, RecvError, SyncSender, TryRecvError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -69,22 +86,32 @@ use hpsg_calib::projection::{HeightmapProjector, ProjectionError, ProjectionStat
 use hpsg_hal::frame::{FrameHeader, FrameView};
 use ort::value::Tensor;
 
-use crate::contract::{ModelContract, ROTATIONS};
+use crate::contract::{INPUT_CHANNELS, ModelContract, ROTATIONS};
 use crate::error::ModelError;
-use crate::preprocess::Preprocessor;
+use crate::preprocess::{FirstPair, Preprocessor};
 use crate::runtime::{OrtRunner, new_tensor};
 
 /// Rotations per run: a pair `(i, i + 4)`.
 pub(crate) const PAIR: usize = 2;
 /// Runs per frame.
 const PAIRS: usize = ROTATIONS / PAIR;
+/// The pairs the worker writes, `1..PAIRS` (the caller writes pair 0); the worker's tensor
+/// of pair `i` is its `tensors[i - 1]`.
+const WORKER_PAIRS: usize = PAIRS - 1;
+/// The channels of pair 0 the caller writes; the worker writes the others.
+const CALLER_CHANNELS: Range<usize> = 0..2;
+const WORKER_CHANNELS: Range<usize> = CALLER_CHANNELS.end..INPUT_CHANNELS;
+
+/// The longest a thread spins for a message that is due within microseconds before it
+/// blocks (see the module docs).
+const SPIN_LIMIT: Duration = Duration::from_millis(2);
 
 /// Caller → worker.
 enum ToWorker {
     /// Project these rows of a frame (the caller projects the others meanwhile).
     Project(RowsJob),
-    /// Write every rotation of this heightmap.
-    Frame(Box<Heightmap>),
+    /// Write the worker's channels of pair 0, then pairs 1.. of this heightmap.
+    Frame(FrameJob),
     /// Pair `i`'s tensor, back from its run.
     Give(usize, Tensor<f32>),
     /// Run this on the worker thread (scheduling settings; set-up only, it allocates).
@@ -97,23 +124,24 @@ enum ToWorker {
 enum FromWorker {
     /// The rows of a [`ToWorker::Project`], projected into the heightmap that comes back.
     Projected(Box<Heightmap>, Result<ProjectionStats, ProjectionError>),
+    /// The worker's channels of pair 0 are written (the planes lent with the frame are the
+    /// caller's again), or failed.
+    PairZero(Result<(), ModelError>),
     /// Pair `i` (rotations `i` and `i + 4`) is written.
     Ready(usize, Tensor<f32>),
-    /// The frame is done (the staging buffer comes back), or failed.
-    Done(Box<Heightmap>, Result<(), ModelError>),
+    /// The worker's pairs of the frame are written (and it is done with the heightmap), or
+    /// failed.
+    Done(Result<(), ModelError>),
 }
 
-/// Messages in flight per direction and frame: the tensors and one frame message.
-const CHANNEL_SLOTS: usize = PAIRS + 1;
+/// Messages in flight per direction and frame: the worker's tensors and two frame
+/// messages.
+const CHANNEL_SLOTS: usize = WORKER_PAIRS + 2;
 
 /// A frame and its projector lent to the worker for one [`PipelinedFront::project`], and
-/// the worker's own heightmap for the rows it projects.
-///
-/// The frame lives in a shared-memory sample and the projector in the perception loop,
-/// neither `'static`, so they travel as raw pointers. That is sound because the lender,
-/// [`PipelinedFront::project`], does not return or unwind before it has received the job's
-/// [`FromWorker::Projected`] (or seen the worker gone, which drops the job): [`AwaitRows`]
-/// waits in its `Drop`. The worker only reads through them, and all three types are `Sync`.
+/// the worker's own heightmap for the rows it projects. The loan ends with the job's
+/// [`FromWorker::Projected`] (see [`Loan`]); the worker only reads through the pointers,
+/// and all three types are `Sync`.
 struct RowsJob {
     projector: *const HeightmapProjector,
     header: *const FrameHeader,
@@ -123,15 +151,15 @@ struct RowsJob {
     out: Box<Heightmap>,
 }
 
-// SAFETY: the pointers are only read, by one thread at a time, while the lender waits for
-// the reply (see `RowsJob`); the pointees are `Sync`.
+// SAFETY: the pointers are only read, while the lender waits for the reply (see `Loan`);
+// the pointees are `Sync`.
 unsafe impl Send for RowsJob {}
 
 impl RowsJob {
     /// Projects the job's rows into its heightmap.
     fn run(&mut self) -> Result<ProjectionStats, ProjectionError> {
         // SAFETY: the lender keeps the frame and the projector alive and unchanged until
-        // this job's reply arrives (see `RowsJob`); the slices are the frame's own.
+        // this job's reply arrives (see `Loan`); the slices are the frame's own.
         let (projector, view) = unsafe {
             let view = FrameView {
                 header: &*self.header,
@@ -144,40 +172,105 @@ impl RowsJob {
     }
 }
 
-/// Waits for the worker's [`FromWorker::Projected`], now or, if the lender leaves early
-/// (a panic), in `Drop`: the worker must be done with the lent frame first.
-struct AwaitRows<'a> {
+/// A heightmap lent to the worker for one [`PipelinedFront::run`], which it only reads,
+/// until the frame's [`FromWorker::Done`]; and the [`WORKER_CHANNELS`] planes of pair 0's
+/// rotations 0 and 4, which it writes, until its [`FromWorker::PairZero`] (see [`Loan`]).
+/// The caller touches neither the planes nor anything else of that tensor meanwhile.
+struct FrameJob {
+    heightmap: *const Heightmap,
+    rotation: (*mut f32, usize),
+    turned: (*mut f32, usize),
+}
+
+// SAFETY: the heightmap is only read, the planes only written by the worker, while the
+// lender waits for the replies (see `FrameJob`); `Heightmap` is `Sync`, `f32` is `Send`.
+unsafe impl Send for FrameJob {}
+
+impl FrameJob {
+    /// The lent heightmap and planes of rotations 0 and 4.
+    ///
+    /// # Safety
+    ///
+    /// The planes only before the worker has sent the frame's `PairZero`, the heightmap
+    /// only before its `Done` (the lender keeps both alive, and does not touch the planes
+    /// or change the heightmap, until then; see `Loan`).
+    unsafe fn parts<'a>(self) -> (&'a Heightmap, &'a mut [f32], &'a mut [f32]) {
+        // SAFETY: see above; the planes are two disjoint parts of one live tensor.
+        unsafe {
+            (
+                &*self.heightmap,
+                std::slice::from_raw_parts_mut(self.rotation.0, self.rotation.1),
+                std::slice::from_raw_parts_mut(self.turned.0, self.turned.1),
+            )
+        }
+    }
+}
+
+/// Which reply ends a loan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum LoanEnd {
+    /// A [`RowsJob`]'s: [`FromWorker::Projected`].
+    Projected,
+    /// A [`FrameJob`]'s: [`FromWorker::Done`].
+    Done,
+}
+
+/// The worker's replies to a loan: whoever lends something to the worker receives through
+/// this, and may not return (or unwind) before the reply that ends the loan has arrived or
+/// the worker is gone. `Drop` waits for it if the lender leaves early (a panic; the
+/// messages drained then are dropped, tensors included, so the next frame fails cleanly
+/// with a `Config` error).
+struct Loan<'a> {
     from_worker: &'a Receiver<FromWorker>,
+    end: LoanEnd,
     pending: bool,
 }
 
-impl AwaitRows<'_> {
-    /// The worker's heightmap and result; `None` if the worker is gone (it dropped the job).
-    fn wait(mut self) -> Option<(Box<Heightmap>, Result<ProjectionStats, ProjectionError>)> {
-        self.pending = false;
-        Self::receive(self.from_worker)
+impl<'a> Loan<'a> {
+    /// A loan just sent to the worker.
+    fn new(from_worker: &'a Receiver<FromWorker>, end: LoanEnd) -> Self {
+        Self { from_worker, end, pending: true }
     }
 
-    fn receive(
-        from_worker: &Receiver<FromWorker>,
-    ) -> Option<(Box<Heightmap>, Result<ProjectionStats, ProjectionError>)> {
-        // Between frames nothing else is in flight (`run` drains every frame to `Done`).
-        loop {
-            match from_worker.recv() {
-                Ok(FromWorker::Projected(hm, result)) => return Some((hm, result)),
-                Ok(_) => continue,
-                Err(_) => return None,
-            }
+    /// The worker's next message, spun for first if `spin` (see [`recv_soon`]); `None`
+    /// once the worker is gone (it dropped the job).
+    fn recv(&mut self, spin: bool) -> Option<FromWorker> {
+        let message = recv_soon(self.from_worker, spin).ok();
+        let ends = match &message {
+            None => true,
+            Some(FromWorker::Projected(..)) => self.end == LoanEnd::Projected,
+            Some(FromWorker::Done(_)) => self.end == LoanEnd::Done,
+            Some(FromWorker::PairZero(_) | FromWorker::Ready(..)) => false,
+        };
+        if ends {
+            self.pending = false;
+        }
+        message
+    }
+}
+
+impl Drop for Loan<'_> {
+    fn drop(&mut self) {
+        while self.pending {
+            self.recv(false);
         }
     }
 }
 
-impl Drop for AwaitRows<'_> {
-    fn drop(&mut self) {
-        if self.pending {
-            let _ = Self::receive(self.from_worker);
+/// The next message of `rx`: spun for up to [`SPIN_LIMIT`] first if `spin` (it is due
+/// within microseconds, see the module docs), then waited for.
+fn recv_soon<T>(rx: &Receiver<T>, spin: bool) -> Result<T, RecvError> {
+    if spin {
+        let start = Instant::now();
+        while start.elapsed() < SPIN_LIMIT {
+            match rx.try_recv() {
+                Ok(message) => return Ok(message),
+                Err(TryRecvError::Disconnected) => return Err(RecvError),
+                Err(TryRecvError::Empty) => std::hint::spin_loop(),
+            }
         }
     }
+    rx.recv()
 }
 
 /// The rotation-pair session and the worker that feeds it.
@@ -185,7 +278,14 @@ pub(crate) struct PipelinedFront {
     runner: OrtRunner,
     to_worker: SyncSender<ToWorker>,
     from_worker: Receiver<FromWorker>,
-    staging: Option<Box<Heightmap>>,
+    /// Writes the caller's channels of pair 0 into `first_tensor`, which never leaves this
+    /// thread (its other channels are lent to the worker for each frame).
+    first: FirstPair,
+    first_tensor: Tensor<f32>,
+    /// Whether waits for messages due soon spin first: with two CPUs or more, from the
+    /// second frame on (see `run`).
+    spin: bool,
+    spin_allowed: bool,
     /// The heightmap the worker projects its rows into (home between frames).
     rows: Option<Box<Heightmap>>,
     worker: Option<JoinHandle<()>>,
@@ -204,8 +304,7 @@ impl PipelinedFront {
     ) -> Result<Self, ModelError> {
         let [_, channels, p, _] = contract.input_shape();
         let [_, _, l, _] = contract.output_shape();
-        let mut tensors: [Option<Tensor<f32>>; PAIRS] = Default::default();
-        for slot in &mut tensors {
+        let prepared = || -> Result<Tensor<f32>, ModelError> {
             let mut tensor = new_tensor([PAIR, channels, p, p]).map_err(|error| ModelError::Runtime {
                 path: label.to_owned(),
                 action: "allocate a rotation pair's input tensor",
@@ -214,19 +313,29 @@ impl PipelinedFront {
             for rotation in tensor.extract_tensor_mut().1.chunks_exact_mut(pre.rotation_len()) {
                 pre.prepare_rotation(rotation)?;
             }
-            *slot = Some(tensor);
+            Ok(tensor)
+        };
+        let first_tensor = prepared()?;
+        let mut tensors: [Option<Tensor<f32>>; WORKER_PAIRS] = Default::default();
+        for slot in &mut tensors {
+            *slot = Some(prepared()?);
         }
+        let first = pre.first_pair().clone();
+        let spin_allowed = std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2);
         let (to_worker, worker_rx) = sync_channel(CHANNEL_SLOTS);
         let (worker_tx, from_worker) = sync_channel(CHANNEL_SLOTS);
         let worker = std::thread::Builder::new()
             .name("hpsg-pre".to_owned())
-            .spawn(move || serve(pre, tensors, &worker_rx, &worker_tx))
+            .spawn(move || serve(pre, tensors, spin_allowed, &worker_rx, &worker_tx))
             .map_err(ModelError::WorkerSpawn)?;
         Ok(Self {
             runner,
             to_worker,
             from_worker,
-            staging: Some(Box::new(Heightmap::new(contract.heightmap_size))),
+            first,
+            first_tensor,
+            spin: false,
+            spin_allowed,
             rows: Some(Box::new(Heightmap::new(contract.heightmap_size))),
             worker: Some(worker),
             rotation_output_len: l * l,
@@ -253,17 +362,29 @@ impl PipelinedFront {
             rows: second,
             out: part,
         };
-        let waiting = match self.to_worker.send(ToWorker::Project(job)) {
-            Ok(()) => AwaitRows { from_worker: &self.from_worker, pending: true },
-            Err(std::sync::mpsc::SendError(message)) => {
-                if let ToWorker::Project(job) = message {
-                    self.rows = Some(job.out);
+        if let Err(std::sync::mpsc::SendError(message)) = self.to_worker.send(ToWorker::Project(job)) {
+            if let ToWorker::Project(job) = message {
+                self.rows = Some(job.out);
+            }
+            return projector.project(frame, out);
+        }
+        let mut loan = Loan::new(&self.from_worker, LoanEnd::Projected);
+        let mine = projector.project_rows(frame, first, out);
+        let (part, theirs) = loop {
+            match loan.recv(self.spin) {
+                Some(FromWorker::Projected(part, theirs)) => break (part, theirs),
+                // Nothing else is in flight between frames (`run` drains each frame to its
+                // `Done`); should a tensor turn up all the same, it goes home, not astray.
+                Some(FromWorker::Ready(i, tensor)) => {
+                    debug_assert!(false, "pair {i}'s tensor arrived outside a frame");
+                    let _ = self.to_worker.send(ToWorker::Give(i, tensor));
                 }
-                return projector.project(frame, out);
+                Some(FromWorker::PairZero(_) | FromWorker::Done(_)) => {
+                    debug_assert!(false, "a frame's reply arrived outside a frame")
+                }
+                None => return projector.project(frame, out),
             }
         };
-        let mine = projector.project_rows(frame, first, out);
-        let Some((part, theirs)) = waiting.wait() else { return projector.project(frame, out) };
         let merged = match (&mine, &theirs) {
             (Ok(mine), Ok(theirs)) => projector.merge(out, mine, &part, theirs),
             (Err(e), _) | (_, Err(e)) => Err(e.clone()),
@@ -274,8 +395,8 @@ impl PipelinedFront {
 
     /// Pre-processing and the four runs of one frame, writing the `[8, 1, L, L]` output
     /// into `raw`. Returns (caller time not spent in ONNX Runtime, time in ONNX Runtime):
-    /// the first is what pre-processing adds to the frame, the wait for rotation 0 and
-    /// any later wait for the worker. `hm` has been checked against the contract.
+    /// the first is what pre-processing adds to the frame, writing pair 0 (with the
+    /// worker) and any wait for the worker. `hm` has been checked against the contract.
     pub(crate) fn run(&mut self, hm: &Heightmap, raw: &mut [f32]) -> Result<(Duration, Duration), ModelError> {
         let t0 = Instant::now();
         let expected = ROTATIONS * self.rotation_output_len;
@@ -285,27 +406,44 @@ impl PipelinedFront {
                 raw.len()
             )));
         }
-        let mut staging = self.staging.take().ok_or(ModelError::WorkerStopped)?;
-        copy_heightmap(hm, &mut staging);
-        self.to_worker.send(ToWorker::Frame(staging)).map_err(|_| ModelError::WorkerStopped)?;
+        // Pair 0's planes: the caller's channels first, the worker's after them.
+        let data = self.first_tensor.extract_tensor_mut().1;
+        let (rotation, turned) = data.split_at_mut(data.len() / PAIR);
+        let mine = CALLER_CHANNELS.len() * rotation.len() / INPUT_CHANNELS;
+        let (rotation, rotation_theirs) = rotation.split_at_mut(mine);
+        let (turned, turned_theirs) = turned.split_at_mut(mine);
+        let job = FrameJob {
+            heightmap: hm,
+            rotation: (rotation_theirs.as_mut_ptr(), rotation_theirs.len()),
+            turned: (turned_theirs.as_mut_ptr(), turned_theirs.len()),
+        };
+        self.to_worker.send(ToWorker::Frame(job)).map_err(|_| ModelError::WorkerStopped)?;
+        let mut loan = Loan::new(&self.from_worker, LoanEnd::Done);
         let mut ort = Duration::ZERO;
-        let mut failure = None;
+        let mut failure = self.first.write_channels(hm, CALLER_CHANNELS, rotation, turned).err();
+        let mut run_pair = |i: usize, tensor: &Tensor<f32>, failure: &mut Option<ModelError>| {
+            if failure.is_none() {
+                let t = Instant::now();
+                let result = self.runner.run_on(tensor, |values| copy_pair(values, i, self.rotation_output_len, raw));
+                ort += t.elapsed();
+                *failure = result.and_then(|copied| copied).err();
+            }
+        };
         loop {
-            match self.from_worker.recv().map_err(|_| ModelError::WorkerStopped)? {
-                FromWorker::Ready(i, tensor) => {
-                    if failure.is_none() {
-                        let t = Instant::now();
-                        let result =
-                            self.runner.run_on(&tensor, |values| copy_pair(values, i, self.rotation_output_len, raw));
-                        ort += t.elapsed();
-                        failure = result.and_then(|copied| copied).err();
+            match loan.recv(self.spin).ok_or(ModelError::WorkerStopped)? {
+                FromWorker::PairZero(result) => {
+                    if let Err(e) = result {
+                        failure.get_or_insert(e);
                     }
+                    run_pair(0, &self.first_tensor, &mut failure);
+                }
+                FromWorker::Ready(i, tensor) => {
+                    run_pair(i, &tensor, &mut failure);
                     self.to_worker.send(ToWorker::Give(i, tensor)).map_err(|_| ModelError::WorkerStopped)?;
                 }
                 // Only `project` lends rows, and it waits for them itself.
                 FromWorker::Projected(part, _) => self.rows = Some(part),
-                FromWorker::Done(staging, result) => {
-                    self.staging = Some(staging);
+                FromWorker::Done(result) => {
                     if let Err(e) = result {
                         failure.get_or_insert(e);
                     }
@@ -313,6 +451,10 @@ impl PipelinedFront {
                 }
             }
         }
+        // The first frame (a warm-up run at load) waits without spinning: a thread's first
+        // blocking wait on a channel allocates its place in the wait list, which must
+        // happen before the allocation-free frames.
+        self.spin = self.spin_allowed;
         match failure {
             Some(e) => Err(e),
             None => Ok((t0.elapsed().saturating_sub(ort), ort)),
@@ -351,20 +493,31 @@ impl Drop for PipelinedFront {
 /// is gone.
 fn serve(
     mut pre: Preprocessor,
-    mut tensors: [Option<Tensor<f32>>; PAIRS],
+    mut tensors: [Option<Tensor<f32>>; WORKER_PAIRS],
+    spin: bool,
     rx: &Receiver<ToWorker>,
     tx: &SyncSender<FromWorker>,
 ) {
-    while let Ok(message) = rx.recv() {
+    // After its rows of a projection the frame follows as soon as the caller has merged.
+    let mut frame_due = false;
+    while let Ok(message) = recv_soon(rx, spin && frame_due) {
+        frame_due = matches!(message, ToWorker::Project(_));
         match message {
-            ToWorker::Give(k, tensor) => {
-                if let Some(slot) = tensors.get_mut(k) {
+            ToWorker::Give(i, tensor) => {
+                if let Some(slot) = i.checked_sub(1).and_then(|k| tensors.get_mut(k)) {
                     *slot = Some(tensor);
                 }
             }
-            ToWorker::Frame(hm) => {
-                let result = write_frame(&mut pre, &hm, &mut tensors, tx);
-                if tx.send(FromWorker::Done(hm, result)).is_err() {
+            ToWorker::Frame(job) => {
+                // SAFETY: the planes are used before this frame's `PairZero`, the heightmap
+                // before its `Done`, both sent right after (see `FrameJob`).
+                let (hm, rotation, turned) = unsafe { job.parts() };
+                let result = pre.first_pair().write_channels(hm, WORKER_CHANNELS, rotation, turned);
+                if tx.send(FromWorker::PairZero(result)).is_err() {
+                    return;
+                }
+                let result = write_frame(&mut pre, hm, &mut tensors, tx);
+                if tx.send(FromWorker::Done(result)).is_err() {
                     return;
                 }
             }
@@ -380,17 +533,18 @@ fn serve(
     }
 }
 
-/// Writes the pairs (0, 4), (1, 5), (2, 6), (3, 7), handing each over as soon as it is
-/// written.
+/// Packs the heightmap and writes the pairs (1, 5), (2, 6), (3, 7), handing each over as
+/// soon as it is written.
 fn write_frame(
     pre: &mut Preprocessor,
     hm: &Heightmap,
-    tensors: &mut [Option<Tensor<f32>>; PAIRS],
+    tensors: &mut [Option<Tensor<f32>>; WORKER_PAIRS],
     tx: &SyncSender<FromWorker>,
 ) -> Result<(), ModelError> {
     pre.load(hm)?;
     let len = pre.rotation_len();
-    for (i, slot) in tensors.iter_mut().enumerate() {
+    for (k, slot) in tensors.iter_mut().enumerate() {
+        let i = k + 1;
         let Some(mut tensor) = slot.take() else {
             return Err(ModelError::Config(format!(
                 "rotation pair {i}'s tensor was not returned before the next frame"
@@ -404,17 +558,6 @@ fn write_frame(
         tx.send(FromWorker::Ready(i, tensor)).map_err(|_| ModelError::WorkerStopped)?;
     }
     Ok(())
-}
-
-/// `staging := hm`, reusing its buffers (both have the contract's size).
-fn copy_heightmap(hm: &Heightmap, staging: &mut Heightmap) {
-    staging.size = hm.size;
-    staging.color.clear();
-    staging.color.extend_from_slice(&hm.color);
-    staging.height.clear();
-    staging.height.extend_from_slice(&hm.height);
-    staging.valid.clear();
-    staging.valid.extend_from_slice(&hm.valid);
 }
 
 /// Pair `i`'s `[2, 1, L, L]` output into rotations `i` and `i + 4` of `raw`.

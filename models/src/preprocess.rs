@@ -47,12 +47,19 @@
 //! tiles that meet the rotated heightmap; the rest is padding and stays as prepared). Row
 //! 0 of a copied rotation would read column `P`, beyond the canvas, which is padding at
 //! distance `P/2` from the centre, outside the rotated square for every angle.
+//!
+//! Rotation 0 is not sampled either: at 0 deg every tap weight but the first is exactly 0,
+//! so it is the normalised heightmap itself, written cell by cell without the packed source
+//! ([`FirstPair`], the same numbers to the bit).
 
 use hpsg_calib::heightmap::Heightmap;
 
 use crate::contract::{INPUT_CHANNELS, ModelContract, Normalisation, ROTATIONS};
 use crate::error::{ContractViolation, HeightmapError, ModelError};
 use crate::rotation::RotationFrame;
+
+mod first_pair;
+pub(crate) use first_pair::FirstPair;
 
 /// Width of the vertical strips the rotated images are written in (see `new`).
 const STRIP: usize = 32;
@@ -104,6 +111,8 @@ pub struct Preprocessor {
     /// Per copied rotation `i + SAMPLED`: the top-left pixels `(row, col)` of the tiles
     /// that meet the rotated heightmap.
     tiles: [Vec<(u16, u16)>; SAMPLED],
+    /// Rotations 0 and 4, written straight from the heightmap.
+    first: FirstPair,
 }
 
 impl Preprocessor {
@@ -188,7 +197,9 @@ impl Preprocessor {
             tiles[i] = quarter_turn_tiles(p, &spans[start..]);
         }
         spans.shrink_to_fit();
+        let first = FirstPair::new(s, p, frame.pad(), scale, offset, tiles[0].clone());
         Self {
+            first,
             frame,
             scale,
             offset,
@@ -244,9 +255,19 @@ impl Preprocessor {
         let (sampled, copied) = out.split_at_mut(SAMPLED * rotation_len);
         let rotations = sampled.chunks_exact_mut(rotation_len).zip(copied.chunks_exact_mut(rotation_len));
         for (i, (rotation, turned)) in rotations.enumerate() {
-            self.write_pair(i, rotation, turned)?;
+            if i == 0 {
+                self.first.write(hm, rotation, turned)?;
+            } else {
+                self.write_pair(i, rotation, turned)?;
+            }
         }
         Ok(())
+    }
+
+    /// The writer of rotations 0 and 4 straight from the heightmap, which needs no
+    /// [`Self::load`] (see [`FirstPair`]); [`Self::write`] uses it for the first pair.
+    pub(crate) fn first_pair(&self) -> &FirstPair {
+        &self.first
     }
 
     /// Elements of one rotation's input, `4 * P * P`.
@@ -336,8 +357,7 @@ impl Preprocessor {
             let colors = hm.color[3 * base..3 * (base + s)].chunks_exact(3);
             let cells = dst.iter_mut().zip(colors).zip(&hm.height[base..base + s]).zip(&hm.valid[base..base + s]);
             for (((d, rgb), &height), &valid) in cells {
-                let h = if valid && height.is_finite() { height.max(0.0) } else { 0.0 };
-                *d = [f32::from(rgb[0]), f32::from(rgb[1]), f32::from(rgb[2]), h];
+                *d = [f32::from(rgb[0]), f32::from(rgb[1]), f32::from(rgb[2]), raw_height(valid, height)];
             }
         }
         Ok(())
@@ -345,6 +365,13 @@ impl Preprocessor {
 }
 
 type Px = [f32; INPUT_CHANNELS];
+
+/// The height a cell is read as: 0 where it saw no valid depth or is not finite, and never
+/// below 0 (see the module docs).
+#[inline(always)]
+fn raw_height(valid: bool, height: f32) -> f32 {
+    if valid && height.is_finite() { height.max(0.0) } else { 0.0 }
+}
 
 /// The per-call sampling of one strip: bordered source, normalisation.
 struct Kernel<'a> {
@@ -701,6 +728,55 @@ mod tests {
         }
         // The parity test's tolerance against Python is 1e-4; this leaves room for f32.
         assert!(worst < 2e-5, "largest difference from the direct definition: {worst}");
+    }
+
+    /// The first pair written from the heightmap is, to the bit, the first pair sampled
+    /// from the packed source (sharp edges, invalid, infinite and NaN heights included),
+    /// and leaves the padding as prepared.
+    #[test]
+    fn the_first_pair_from_the_heightmap_is_the_sampled_first_pair() {
+        let mut p = pre();
+        let mut hm = busy_heightmap(224);
+        hm.height[40] = f32::NAN;
+        hm.height[41] = -0.2;
+        hm.valid[42] = false;
+        hm.height[42] = 0.3;
+        p.load(&hm).unwrap();
+        let len = p.rotation_len();
+        let prepared = || {
+            let mut v = vec![0.0f32; 2 * len];
+            p.prepare_rotation(&mut v[..len]).unwrap();
+            p.prepare_rotation(&mut v[len..]).unwrap();
+            v
+        };
+        let (mut sampled, mut direct) = (prepared(), prepared());
+        let (r, t) = sampled.split_at_mut(len);
+        p.write_pair(0, r, t).unwrap();
+        let (r, t) = direct.split_at_mut(len);
+        p.first_pair().write(&hm, r, t).unwrap();
+        let differing = sampled.iter().zip(&direct).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        assert_eq!(differing, 0, "{differing} of {} values differ", 2 * len);
+        // Something was written: cell (0, 1), valid and high, is not padding in rotation 0.
+        assert_ne!(direct[3 * 320 * 320 + 48 * 320 + 49].to_bits(), p.padding_values()[3].to_bits());
+    }
+
+    #[test]
+    fn the_first_pair_refuses_wrong_sizes() {
+        let p = pre();
+        let len = p.rotation_len();
+        let mut v = vec![0.0f32; 2 * len];
+        let (r, t) = v.split_at_mut(len);
+        assert!(matches!(
+            p.first_pair().write(&Heightmap::new(100), r, t),
+            Err(ModelError::Heightmap(HeightmapError::Size { found: 100, expected: 224 }))
+        ));
+        assert!(matches!(p.first_pair().write(&Heightmap::new(224), &mut r[1..], t), Err(ModelError::Config(_))));
+        assert!(matches!(p.first_pair().write(&Heightmap::new(224), r, &mut t[1..]), Err(ModelError::Config(_))));
+        let pp = 320 * 320;
+        assert!(matches!(
+            p.first_pair().write_channels(&Heightmap::new(224), 3..5, &mut r[..2 * pp], &mut t[..2 * pp]),
+            Err(ModelError::Config(_))
+        ));
     }
 
     #[cfg(target_arch = "x86_64")]
