@@ -3,6 +3,9 @@
 //! (exact depth) and a recorded MuJoCo twin frame (`docs/bench/compare/frames`, the frames
 //! `hpsg bench compare` runs on: depth in 0.1 mm units, as the twin's camera sends it).
 //!
+//! The twin frame is also projected as the pipelined front end does on two threads: the
+//! first of [`HeightmapProjector::halves`] alone, and the merge.
+//!
 //! `cargo bench -p hpsg-calib --bench heightmap`
 
 use criterion::{Criterion, black_box, criterion_group, criterion_main};
@@ -49,6 +52,17 @@ fn bench(c: &mut Criterion) {
     let view = FrameView { header: &header, color: &twin.color, depth: &twin.depth };
     c.bench_function("heightmap/project_twin_frame", |b| {
         b.iter(|| projector.project(black_box(&view), &mut heightmap).expect("projection"))
+    });
+    // The two-thread split's parts: one half of the rows, and the merge of the halves.
+    let [first, second] = projector.halves();
+    c.bench_function("heightmap/project_rows_first_half_twin_frame", |b| {
+        b.iter(|| projector.project_rows(black_box(&view), first.clone(), &mut heightmap).expect("projection"))
+    });
+    let mut part = projector.new_heightmap();
+    let theirs = projector.project_rows(&view, second, &mut part).expect("projection");
+    let mine = projector.project_rows(&view, first.clone(), &mut heightmap).expect("projection");
+    c.bench_function("heightmap/merge_twin_frame", |b| {
+        b.iter(|| projector.merge(&mut heightmap, &mine, black_box(&part), &theirs).expect("merge"))
     });
     c.bench_function("heightmap/build_ray_table_640x480", |b| {
         b.iter(|| HeightmapProjector::new(black_box(&cal)).expect("ray table"))

@@ -161,16 +161,27 @@ impl HeightmapProjector {
 
     /// The image rows split in two parts of about equal work (pixels inside the row
     /// spans), for projecting a frame on two threads: [`Self::project_rows`] of each part
-    /// into its own heightmap, then [`Self::merge`].
+    /// into its own heightmap, then [`Self::merge`]. [`Self::split`] at one half.
     pub fn halves(&self) -> [Range<usize>; 2] {
+        self.split(0.5)
+    }
+
+    /// The image rows split in two parts, the first the fewest rows that hold at least
+    /// `share` of the pixels read (those inside the row spans); `share` is clamped to
+    /// `0..=1`, and one that is not a number reads as one half. Pixels of equal count are
+    /// not of equal cost (those outside the footprint are dropped early), so a caller that
+    /// measures both parts can move the split to where they take equal time.
+    pub fn split(&self, share: f64) -> [Range<usize>; 2] {
+        let share = if share.is_nan() { 0.5 } else { share.clamp(0.0, 1.0) };
         let total: usize = self.spans.iter().map(|&(a, b)| b - a).sum();
+        let wanted = share * total as f64;
         let mut seen = 0;
         let split = self
             .spans
             .iter()
             .position(|&(a, b)| {
                 seen += b - a;
-                2 * seen >= total
+                seen as f64 >= wanted
             })
             .map_or(self.height, |row| row + 1);
         [0..split, split..self.height]
@@ -644,6 +655,30 @@ mod tests {
             }
             assert!(projector.merge(&mut first, &a, &short, &b).is_err(), "buffer {cut}");
         }
+    }
+
+    #[test]
+    fn a_split_gives_the_first_part_its_share_of_the_pixels_read() {
+        let projector = HeightmapProjector::new(&sim()).unwrap();
+        let read = |rows: &Range<usize>| projector.spans[rows.clone()].iter().map(|&(a, b)| b - a).sum::<usize>();
+        let total = read(&(0..480));
+        for share in [0.1, 0.3, 0.5, 0.62, 0.9] {
+            let [first, second] = projector.split(share);
+            assert_eq!((first.start, first.end, second.end), (0, second.start, 480), "{share}");
+            // The fewest rows that hold the share: without its last row it falls short.
+            let (u0, u1) = projector.spans[first.end - 1];
+            let wanted = share * total as f64;
+            assert!(read(&first) as f64 >= wanted && ((read(&first) - (u1 - u0)) as f64) < wanted, "{share}");
+        }
+        assert_eq!(projector.split(0.5), projector.halves());
+        assert_eq!(projector.split(f64::NAN), projector.halves());
+        // Out of range is clamped: every pixel read to the first part (the rows below the
+        // last span read nothing), or the fewest rows holding none.
+        let [first, second] = projector.split(7.0);
+        assert_eq!((read(&first), read(&second)), (total, 0));
+        assert_eq!(projector.split(1.0), [first, second]);
+        let [first, _] = projector.split(-1.0);
+        assert_eq!(first, 0..1);
     }
 
     #[test]

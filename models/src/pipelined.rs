@@ -38,9 +38,10 @@
 //! # The projection, split
 //!
 //! Before the frame's first pair the worker is idle, so [`PipelinedFront::project`] gives
-//! it half the image rows to project into a heightmap of its own while the caller projects
-//! the other half ([`HeightmapProjector::halves`]), and merges the two: the same heightmap
-//! as one thread makes, to the bit.
+//! it part of the image rows to project into a heightmap of its own while the caller
+//! projects the others ([`HeightmapProjector::split`]), and merges the two: the same
+//! heightmap as one thread makes, to the bit. Where the rows are split is tuned from frame
+//! to frame so that both parts end together ([`split`]).
 //!
 //! # Loans, ownership, no locks, no allocation per frame
 //!
@@ -91,6 +92,9 @@ use crate::error::ModelError;
 use crate::preprocess::{FirstPair, Preprocessor};
 use crate::runtime::{OrtRunner, new_tensor};
 
+mod split;
+use split::{RowShare, WorkerTimes};
+
 /// Rotations per run: a pair `(i, i + 4)`.
 pub(crate) const PAIR: usize = 2;
 /// Runs per frame.
@@ -122,8 +126,9 @@ enum ToWorker {
 
 /// Worker → caller.
 enum FromWorker {
-    /// The rows of a [`ToWorker::Project`], projected into the heightmap that comes back.
-    Projected(Box<Heightmap>, Result<ProjectionStats, ProjectionError>),
+    /// The rows of a [`ToWorker::Project`], projected into the heightmap that comes back,
+    /// and how long that took.
+    Projected(Box<Heightmap>, Result<ProjectionStats, ProjectionError>, WorkerTimes),
     /// The worker's channels of pair 0 are written (the planes lent with the frame are the
     /// caller's again), or failed.
     PairZero(Result<(), ModelError>),
@@ -149,6 +154,8 @@ struct RowsJob {
     depth: (*const u16, usize),
     rows: Range<usize>,
     out: Box<Heightmap>,
+    /// When the caller sent the job (the worker's start delay is measured from it).
+    sent: Instant,
 }
 
 // SAFETY: the pointers are only read, while the lender waits for the reply (see `Loan`);
@@ -156,8 +163,14 @@ struct RowsJob {
 unsafe impl Send for RowsJob {}
 
 impl RowsJob {
-    /// Projects the job's rows into its heightmap.
-    fn run(&mut self) -> Result<ProjectionStats, ProjectionError> {
+    /// Projects the job's rows into its heightmap, and says how long it waited and took.
+    fn run(&mut self) -> (Result<ProjectionStats, ProjectionError>, WorkerTimes) {
+        let started = Instant::now();
+        let result = self.project();
+        (result, WorkerTimes { delay: started.saturating_duration_since(self.sent), busy: started.elapsed() })
+    }
+
+    fn project(&mut self) -> Result<ProjectionStats, ProjectionError> {
         // SAFETY: the lender keeps the frame and the projector alive and unchanged until
         // this job's reply arrives (see `Loan`); the slices are the frame's own.
         let (projector, view) = unsafe {
@@ -288,6 +301,8 @@ pub(crate) struct PipelinedFront {
     spin_allowed: bool,
     /// The heightmap the worker projects its rows into (home between frames).
     rows: Option<Box<Heightmap>>,
+    /// Where the next frame's rows are split between the threads.
+    share: RowShare,
     worker: Option<JoinHandle<()>>,
     /// Output values per rotation, `L * L`.
     rotation_output_len: usize,
@@ -337,6 +352,7 @@ impl PipelinedFront {
             spin: false,
             spin_allowed,
             rows: Some(Box::new(Heightmap::new(contract.heightmap_size))),
+            share: RowShare::new(),
             worker: Some(worker),
             rotation_output_len: l * l,
         })
@@ -352,7 +368,7 @@ impl PipelinedFront {
         frame: &FrameView<'_>,
         out: &mut Heightmap,
     ) -> Result<ProjectionStats, ProjectionError> {
-        let [first, second] = projector.halves();
+        let [first, second] = projector.split(self.share.share());
         let Some(part) = self.rows.take() else { return projector.project(frame, out) };
         let job = RowsJob {
             projector,
@@ -361,6 +377,7 @@ impl PipelinedFront {
             depth: (frame.depth.as_ptr(), frame.depth.len()),
             rows: second,
             out: part,
+            sent: Instant::now(),
         };
         if let Err(std::sync::mpsc::SendError(message)) = self.to_worker.send(ToWorker::Project(job)) {
             if let ToWorker::Project(job) = message {
@@ -369,10 +386,17 @@ impl PipelinedFront {
             return projector.project(frame, out);
         }
         let mut loan = Loan::new(&self.from_worker, LoanEnd::Projected);
+        let t = Instant::now();
         let mine = projector.project_rows(frame, first, out);
+        let caller = t.elapsed();
         let (part, theirs) = loop {
             match loan.recv(self.spin) {
-                Some(FromWorker::Projected(part, theirs)) => break (part, theirs),
+                Some(FromWorker::Projected(part, theirs, times)) => {
+                    if mine.is_ok() && theirs.is_ok() {
+                        self.share.update(caller, times);
+                    }
+                    break (part, theirs);
+                }
                 // Nothing else is in flight between frames (`run` drains each frame to its
                 // `Done`); should a tensor turn up all the same, it goes home, not astray.
                 Some(FromWorker::Ready(i, tensor)) => {
@@ -442,7 +466,7 @@ impl PipelinedFront {
                     self.to_worker.send(ToWorker::Give(i, tensor)).map_err(|_| ModelError::WorkerStopped)?;
                 }
                 // Only `project` lends rows, and it waits for them itself.
-                FromWorker::Projected(part, _) => self.rows = Some(part),
+                FromWorker::Projected(part, ..) => self.rows = Some(part),
                 FromWorker::Done(result) => {
                     if let Err(e) = result {
                         failure.get_or_insert(e);
@@ -522,8 +546,8 @@ fn serve(
                 }
             }
             ToWorker::Project(mut job) => {
-                let result = job.run();
-                if tx.send(FromWorker::Projected(job.out, result)).is_err() {
+                let (result, times) = job.run();
+                if tx.send(FromWorker::Projected(job.out, result, times)).is_err() {
                     return;
                 }
             }

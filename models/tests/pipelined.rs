@@ -121,7 +121,9 @@ fn a_frame_projected_with_the_worker_is_the_one_thread_heightmap_to_the_bit() {
     for runs in [RotationRuns::Pipelined, RotationRuns::Batched] {
         let mut p = Pipeline::load(&path, ModelKind::Policy, &config(runs)).unwrap();
         let (mut got, mut want) = (projector.new_heightmap(), projector.new_heightmap());
-        for seed in 0..4u8 {
+        // Twelve frames, so that the worker's share of the rows moves between frames.
+        for frame_index in 0..12u8 {
+            let seed = frame_index % 4;
             // Blocks spread over the workspace, some across the middle rows where the
             // image is split, one tall enough to poke through the top.
             let boxes = (0..6)
