@@ -4,12 +4,13 @@
 //!
 //! ```text
 //! caller thread                           worker thread ("hpsg-pre")
-//! lend heightmap, planes     --Frame-->
+//! lend heightmap, planes;   --Frame-->
+//! give tensors 1-3
 //! rotations 0, 4: r, g                    rotations 0, 4: b, height
 //!                            <--PairZero  pack the heightmap
 //! run rotations 0, 4                      rotation 1 sampled, 5 copied
 //!                            <--Ready 1-  rotations 2 and 6 ...
-//! run 1, 5   --Give 1-->     <--Ready 2-  rotations 3 and 7
+//! run 1, 5                   <--Ready 2-  rotations 3 and 7
 //! run 2, 6; run 3, 7         <--Done---
 //! ```
 //!
@@ -52,12 +53,13 @@
 //! for the worker's reply that ends the loan, in its `Drop` too (a panic), before the
 //! borrow can end.
 //!
-//! The caller owns pair 0's `[2, 4, P, P]` input tensor; the other three move between the
-//! threads through two bounded channels (capacity 5: one frame's messages never wait for
-//! room), so a tensor is only ever touched by the thread that owns it; the worker gets
-//! each tensor back right after its run and owns all three again when the next frame
-//! arrives (the channel is FIFO). Bounded `std::sync::mpsc` channels allocate their slots
-//! once, at creation, so a frame allocates nothing.
+//! The caller owns the four `[2, 4, P, P]` input tensors between frames. The three of
+//! pairs 1-3 travel to the worker with the frame and come back one by one, written, through
+//! two bounded channels (capacity 5: one frame's messages never wait for room), so a
+//! tensor is only ever touched by the thread that owns it. They go out with the frame, not
+//! back after each run, because the worker is blocked then and each send would be a wake-up
+//! system call on the perception thread. Bounded `std::sync::mpsc` channels allocate their
+//! slots once, at creation, so a frame allocates nothing.
 //!
 //! # Failure
 //!
@@ -99,8 +101,8 @@ use split::{RowShare, WorkerTimes};
 pub(crate) const PAIR: usize = 2;
 /// Runs per frame.
 const PAIRS: usize = ROTATIONS / PAIR;
-/// The pairs the worker writes, `1..PAIRS` (the caller writes pair 0); the worker's tensor
-/// of pair `i` is its `tensors[i - 1]`.
+/// The pairs the worker writes, `1..PAIRS` (the caller writes pair 0); the tensor of pair
+/// `i` is `tensors[i - 1]`.
 const WORKER_PAIRS: usize = PAIRS - 1;
 /// The channels of pair 0 the caller writes; the worker writes the others.
 const CALLER_CHANNELS: Range<usize> = 0..2;
@@ -116,8 +118,6 @@ enum ToWorker {
     Project(RowsJob),
     /// Write the worker's channels of pair 0, then pairs 1.. of this heightmap.
     Frame(FrameJob),
-    /// Pair `i`'s tensor, back from its run.
-    Give(usize, Tensor<f32>),
     /// Run this on the worker thread (scheduling settings; set-up only, it allocates).
     Call(Box<dyn FnOnce() + Send>),
     /// End the thread.
@@ -135,8 +135,8 @@ enum FromWorker {
     /// Pair `i` (rotations `i` and `i + 4`) is written.
     Ready(usize, Tensor<f32>),
     /// The worker's pairs of the frame are written (and it is done with the heightmap), or
-    /// failed.
-    Done(Result<(), ModelError>),
+    /// failed; with the tensors it did not hand over (after a failure).
+    Done(Result<(), ModelError>, Tensors),
 }
 
 /// Messages in flight per direction and frame: the worker's tensors and two frame
@@ -193,7 +193,12 @@ struct FrameJob {
     heightmap: *const Heightmap,
     rotation: (*mut f32, usize),
     turned: (*mut f32, usize),
+    /// The tensors of pairs 1.., to write and hand back.
+    tensors: Tensors,
 }
+
+/// The tensors of the worker's pairs, `tensors[i - 1]` for pair `i`.
+type Tensors = [Option<Tensor<f32>>; WORKER_PAIRS];
 
 // SAFETY: the heightmap is only read, the planes only written by the worker, while the
 // lender waits for the replies (see `FrameJob`); `Heightmap` is `Sync`, `f32` is `Send`.
@@ -207,13 +212,14 @@ impl FrameJob {
     /// The planes only before the worker has sent the frame's `PairZero`, the heightmap
     /// only before its `Done` (the lender keeps both alive, and does not touch the planes
     /// or change the heightmap, until then; see `Loan`).
-    unsafe fn parts<'a>(self) -> (&'a Heightmap, &'a mut [f32], &'a mut [f32]) {
+    unsafe fn parts<'a>(self) -> (&'a Heightmap, &'a mut [f32], &'a mut [f32], Tensors) {
         // SAFETY: see above; the planes are two disjoint parts of one live tensor.
         unsafe {
             (
                 &*self.heightmap,
                 std::slice::from_raw_parts_mut(self.rotation.0, self.rotation.1),
                 std::slice::from_raw_parts_mut(self.turned.0, self.turned.1),
+                self.tensors,
             )
         }
     }
@@ -252,7 +258,7 @@ impl<'a> Loan<'a> {
         let ends = match &message {
             None => true,
             Some(FromWorker::Projected(..)) => self.end == LoanEnd::Projected,
-            Some(FromWorker::Done(_)) => self.end == LoanEnd::Done,
+            Some(FromWorker::Done(..)) => self.end == LoanEnd::Done,
             Some(FromWorker::PairZero(_) | FromWorker::Ready(..)) => false,
         };
         if ends {
@@ -295,6 +301,8 @@ pub(crate) struct PipelinedFront {
     /// thread (its other channels are lent to the worker for each frame).
     first: FirstPair,
     first_tensor: Tensor<f32>,
+    /// The tensors of pairs 1.. (home between frames).
+    tensors: Tensors,
     /// Whether waits for messages due soon spin first: with two CPUs or more, from the
     /// second frame on (see `run`).
     spin: bool,
@@ -331,7 +339,7 @@ impl PipelinedFront {
             Ok(tensor)
         };
         let first_tensor = prepared()?;
-        let mut tensors: [Option<Tensor<f32>>; WORKER_PAIRS] = Default::default();
+        let mut tensors: Tensors = Default::default();
         for slot in &mut tensors {
             *slot = Some(prepared()?);
         }
@@ -341,7 +349,7 @@ impl PipelinedFront {
         let (worker_tx, from_worker) = sync_channel(CHANNEL_SLOTS);
         let worker = std::thread::Builder::new()
             .name("hpsg-pre".to_owned())
-            .spawn(move || serve(pre, tensors, spin_allowed, &worker_rx, &worker_tx))
+            .spawn(move || serve(pre, spin_allowed, &worker_rx, &worker_tx))
             .map_err(ModelError::WorkerSpawn)?;
         Ok(Self {
             runner,
@@ -349,6 +357,7 @@ impl PipelinedFront {
             from_worker,
             first,
             first_tensor,
+            tensors,
             spin: false,
             spin_allowed,
             rows: Some(Box::new(Heightmap::new(contract.heightmap_size))),
@@ -401,11 +410,13 @@ impl PipelinedFront {
                 // `Done`); should a tensor turn up all the same, it goes home, not astray.
                 Some(FromWorker::Ready(i, tensor)) => {
                     debug_assert!(false, "pair {i}'s tensor arrived outside a frame");
-                    let _ = self.to_worker.send(ToWorker::Give(i, tensor));
+                    home(&mut self.tensors, i, tensor);
                 }
-                Some(FromWorker::PairZero(_) | FromWorker::Done(_)) => {
-                    debug_assert!(false, "a frame's reply arrived outside a frame")
+                Some(FromWorker::Done(_, rest)) => {
+                    debug_assert!(false, "a frame's Done arrived outside a frame");
+                    home_all(&mut self.tensors, rest);
                 }
+                Some(FromWorker::PairZero(_)) => debug_assert!(false, "a frame's reply arrived outside a frame"),
                 None => return projector.project(frame, out),
             }
         };
@@ -436,12 +447,24 @@ impl PipelinedFront {
         let mine = CALLER_CHANNELS.len() * rotation.len() / INPUT_CHANNELS;
         let (rotation, rotation_theirs) = rotation.split_at_mut(mine);
         let (turned, turned_theirs) = turned.split_at_mut(mine);
+        if let Some(k) = self.tensors.iter().position(Option::is_none) {
+            return Err(ModelError::Config(format!(
+                "rotation pair {}'s tensor was lost by an earlier frame that ended in a panic",
+                k + 1
+            )));
+        }
         let job = FrameJob {
             heightmap: hm,
             rotation: (rotation_theirs.as_mut_ptr(), rotation_theirs.len()),
             turned: (turned_theirs.as_mut_ptr(), turned_theirs.len()),
+            tensors: std::mem::take(&mut self.tensors),
         };
-        self.to_worker.send(ToWorker::Frame(job)).map_err(|_| ModelError::WorkerStopped)?;
+        if let Err(std::sync::mpsc::SendError(message)) = self.to_worker.send(ToWorker::Frame(job)) {
+            if let ToWorker::Frame(job) = message {
+                self.tensors = job.tensors;
+            }
+            return Err(ModelError::WorkerStopped);
+        }
         let mut loan = Loan::new(&self.from_worker, LoanEnd::Done);
         let mut ort = Duration::ZERO;
         let mut failure = self.first.write_channels(hm, CALLER_CHANNELS, rotation, turned).err();
@@ -463,11 +486,12 @@ impl PipelinedFront {
                 }
                 FromWorker::Ready(i, tensor) => {
                     run_pair(i, &tensor, &mut failure);
-                    self.to_worker.send(ToWorker::Give(i, tensor)).map_err(|_| ModelError::WorkerStopped)?;
+                    home(&mut self.tensors, i, tensor);
                 }
                 // Only `project` lends rows, and it waits for them itself.
                 FromWorker::Projected(part, ..) => self.rows = Some(part),
-                FromWorker::Done(result) => {
+                FromWorker::Done(result, rest) => {
+                    home_all(&mut self.tensors, rest);
                     if let Err(e) = result {
                         failure.get_or_insert(e);
                     }
@@ -513,35 +537,24 @@ impl Drop for PipelinedFront {
     }
 }
 
-/// The worker's loop: write frames, take tensors back, until told to stop or the caller
-/// is gone.
-fn serve(
-    mut pre: Preprocessor,
-    mut tensors: [Option<Tensor<f32>>; WORKER_PAIRS],
-    spin: bool,
-    rx: &Receiver<ToWorker>,
-    tx: &SyncSender<FromWorker>,
-) {
+/// The worker's loop: project rows and write frames, until told to stop or the caller is
+/// gone.
+fn serve(mut pre: Preprocessor, spin: bool, rx: &Receiver<ToWorker>, tx: &SyncSender<FromWorker>) {
     // After its rows of a projection the frame follows as soon as the caller has merged.
     let mut frame_due = false;
     while let Ok(message) = recv_soon(rx, spin && frame_due) {
         frame_due = matches!(message, ToWorker::Project(_));
         match message {
-            ToWorker::Give(i, tensor) => {
-                if let Some(slot) = i.checked_sub(1).and_then(|k| tensors.get_mut(k)) {
-                    *slot = Some(tensor);
-                }
-            }
             ToWorker::Frame(job) => {
                 // SAFETY: the planes are used before this frame's `PairZero`, the heightmap
                 // before its `Done`, both sent right after (see `FrameJob`).
-                let (hm, rotation, turned) = unsafe { job.parts() };
+                let (hm, rotation, turned, mut tensors) = unsafe { job.parts() };
                 let result = pre.first_pair().write_channels(hm, WORKER_CHANNELS, rotation, turned);
                 if tx.send(FromWorker::PairZero(result)).is_err() {
                     return;
                 }
                 let result = write_frame(&mut pre, hm, &mut tensors, tx);
-                if tx.send(FromWorker::Done(result)).is_err() {
+                if tx.send(FromWorker::Done(result, tensors)).is_err() {
                     return;
                 }
             }
@@ -562,7 +575,7 @@ fn serve(
 fn write_frame(
     pre: &mut Preprocessor,
     hm: &Heightmap,
-    tensors: &mut [Option<Tensor<f32>>; WORKER_PAIRS],
+    tensors: &mut Tensors,
     tx: &SyncSender<FromWorker>,
 ) -> Result<(), ModelError> {
     pre.load(hm)?;
@@ -570,9 +583,7 @@ fn write_frame(
     for (k, slot) in tensors.iter_mut().enumerate() {
         let i = k + 1;
         let Some(mut tensor) = slot.take() else {
-            return Err(ModelError::Config(format!(
-                "rotation pair {i}'s tensor was not returned before the next frame"
-            )));
+            return Err(ModelError::Config(format!("rotation pair {i}'s tensor did not come with the frame")));
         };
         let (sampled, turned) = tensor.extract_tensor_mut().1.split_at_mut(len);
         if let Err(e) = pre.write_pair(i, sampled, turned) {
@@ -582,6 +593,22 @@ fn write_frame(
         tx.send(FromWorker::Ready(i, tensor)).map_err(|_| ModelError::WorkerStopped)?;
     }
     Ok(())
+}
+
+/// Puts pair `i`'s tensor home.
+fn home(tensors: &mut Tensors, i: usize, tensor: Tensor<f32>) {
+    if let Some(slot) = i.checked_sub(1).and_then(|k| tensors.get_mut(k)) {
+        *slot = Some(tensor);
+    }
+}
+
+/// Puts home the tensors a `Done` brought back.
+fn home_all(tensors: &mut Tensors, rest: Tensors) {
+    for (slot, tensor) in tensors.iter_mut().zip(rest) {
+        if tensor.is_some() {
+            *slot = tensor;
+        }
+    }
 }
 
 /// Pair `i`'s `[2, 1, L, L]` output into rotations `i` and `i + 4` of `raw`.
