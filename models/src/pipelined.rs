@@ -317,8 +317,9 @@ pub(crate) struct PipelinedFront {
 }
 
 impl PipelinedFront {
-    /// Starts the worker with its own copy of the pre-processor and four prepared
-    /// two-rotation tensors; `runner` is the session for batches of [`PAIR`].
+    /// Prepares the four two-rotation tensors (kept by the caller between frames) and
+    /// starts the worker with the pre-processor; `runner` is the session for batches of
+    /// [`PAIR`].
     pub(crate) fn start(
         pre: Preprocessor,
         runner: OrtRunner,
@@ -441,18 +442,18 @@ impl PipelinedFront {
                 raw.len()
             )));
         }
-        // Pair 0's planes: the caller's channels first, the worker's after them.
-        let data = self.first_tensor.extract_tensor_mut().1;
-        let (rotation, turned) = data.split_at_mut(data.len() / PAIR);
-        let mine = CALLER_CHANNELS.len() * rotation.len() / INPUT_CHANNELS;
-        let (rotation, rotation_theirs) = rotation.split_at_mut(mine);
-        let (turned, turned_theirs) = turned.split_at_mut(mine);
         if let Some(k) = self.tensors.iter().position(Option::is_none) {
             return Err(ModelError::Config(format!(
                 "rotation pair {}'s tensor was lost by an earlier frame that ended in a panic",
                 k + 1
             )));
         }
+        // Pair 0's planes: the caller's channels first, the worker's after them.
+        let data = self.first_tensor.extract_tensor_mut().1;
+        let (rotation, turned) = data.split_at_mut(data.len() / PAIR);
+        let mine = CALLER_CHANNELS.len() * rotation.len() / INPUT_CHANNELS;
+        let (rotation, rotation_theirs) = rotation.split_at_mut(mine);
+        let (turned, turned_theirs) = turned.split_at_mut(mine);
         let job = FrameJob {
             heightmap: hm,
             rotation: (rotation_theirs.as_mut_ptr(), rotation_theirs.len()),
